@@ -1,0 +1,1 @@
+"""C-CoT labelling: windows, time to collision, the meta-action tree, the five-stage target."""
