@@ -1,0 +1,117 @@
+"""Prompt construction: history-only inputs -> Qwen chat messages.
+
+Templates live in ``ccot/labels/prompts/*.txt`` and are filled with ``str.format``. The only
+input type accepted is :class:`ccot.labels.inputs.WindowInput`, so the future cannot reach a
+prompt. Message layout (Qwen chat format, what ``processor.apply_chat_template`` takes):
+
+- ``system``: one text item (``system.txt``);
+- ``user``: one text item (``user.txt``: image times and history trajectories), then the 12
+  images as ``{"type": "image", "image": path}`` items (time-major, front-left / front /
+  front-right at each time), then one text item with the task prompt of the variant
+  (``task_<variant>.txt``), always the last item;
+- ``assistant``: one text item, the variant's target JSON (training records only).
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from importlib import resources
+from typing import Any
+
+import numpy as np
+
+from ccot.labels.inputs import WindowInput
+from ccot.labels.schema import check_variant, target_for_variant, target_to_json
+
+Message = dict[str, Any]
+
+
+@cache
+def load_template(name: str) -> str:
+    """The text of ``prompts/<name>.txt``."""
+    path = resources.files("ccot.labels").joinpath("prompts", f"{name}.txt")
+    if not path.is_file():
+        raise FileNotFoundError(f"prompt template {name!r} not found at {path}")
+    return path.read_text(encoding="utf-8").strip()
+
+
+def _points(xy: np.ndarray) -> str:
+    return "[" + ", ".join("null" if np.isnan(x) else f"[{x:.2f}, {y:.2f}]" for x, y in xy) + "]"
+
+
+def user_text(window: WindowInput) -> str:
+    """The user turn's leading text: image times and history trajectories (2 decimals)."""
+    if not isinstance(window, WindowInput):
+        raise TypeError(f"prompts are built from WindowInput only, got {type(window).__name__}")
+    times = sorted({img.time_offset_s for img in window.images})
+    image_times = ", ".join("t" if abs(t) < 1e-9 else f"t{t:+.1f} s" for t in times)
+    if window.actors:
+        actor_lines = "\n".join(
+            f"Vehicle {a.actor_id} ({a.category}): {_points(a.xy)}" for a in window.actors
+        )
+    else:
+        actor_lines = "No other vehicle within range."
+    history_s = float(-window.history_times_s[0]) if window.history_times_s.size else 0.0
+    return load_template("user").format(
+        image_times=image_times,
+        history_s=history_s,
+        ego_speed=window.ego_speed_mps,
+        ego_history=_points(window.ego_xy),
+        actor_histories=actor_lines,
+    )
+
+
+def task_text(variant: str, prompt_params: dict[str, float]) -> str:
+    """The task prompt of a variant, filled with the labeller's thresholds."""
+    return load_template(f"task_{check_variant(variant)}").format(**prompt_params)
+
+
+def build_messages(
+    window: WindowInput,
+    prompt_params: dict[str, float],
+    variant: str = "full",
+    target: dict[str, Any] | None = None,
+) -> list[Message]:
+    """Chat messages for one window; with ``target`` (the full target) the assistant turn is added."""
+    user_content: list[dict[str, str]] = [{"type": "text", "text": user_text(window)}]
+    user_content += [{"type": "image", "image": img.path} for img in window.images]
+    user_content.append({"type": "text", "text": task_text(variant, prompt_params)})
+    messages: list[Message] = [
+        {"role": "system", "content": [{"type": "text", "text": load_template("system")}]},
+        {"role": "user", "content": user_content},
+    ]
+    if target is not None:
+        answer = target_to_json(target_for_variant(target, variant), variant)
+        messages.append({"role": "assistant", "content": [{"type": "text", "text": answer}]})
+    return messages
+
+
+def messages_for_variant(record: dict[str, Any], variant: str, with_answer: bool = True) -> list[Message]:
+    """A record's messages for ``variant``: task prompt and assistant answer swapped in.
+
+    Records store the ``full`` variant; the ablations reuse the same images and history.
+    With ``with_answer=False`` the assistant turn is dropped (prompt for generation).
+    """
+    check_variant(variant)
+    messages = [m for m in record["messages"] if m["role"] != "assistant"]
+    system, user = messages[0], messages[1]
+    content = list(user["content"])
+    last = content[-1]
+    if last.get("type") != "text":
+        raise ValueError(f"record {record.get('id')}: the user turn must end with the task prompt text")
+    content[-1] = {"type": "text", "text": task_text(variant, record["labels"]["prompt_params"])}
+    out: list[Message] = [system, {"role": "user", "content": content}]
+    if with_answer:
+        answer = target_to_json(target_for_variant(record["target"], variant), variant)
+        out.append({"role": "assistant", "content": [{"type": "text", "text": answer}]})
+    return out
+
+
+def answer_text(record: dict[str, Any], variant: str) -> str:
+    """The assistant text a record's target gives under ``variant``."""
+    return target_to_json(target_for_variant(record["target"], variant), variant)
+
+
+def image_paths(messages: list[Message]) -> list[str]:
+    """Image paths of a message list, in order."""
+    return [item["image"] for m in messages for item in m["content"] if item.get("type") == "image"]
