@@ -1,0 +1,565 @@
+"""DeepAccident loader: the only module that knows the raw on-disk layout.
+
+Reads both root layouts (flat ``<root>/<scenario_type>/...`` and
+``<root>/{train,val,test,DeepAccident_mini}/<scenario_type>/...``), the split files, the 7-line
+meta files, the per-agent per-frame label files and calibration pickles, and returns
+:class:`ccot.data.types.Scenario` objects in ccot's right-handed world frame.
+
+Coordinates (see docs/data.md): label rows are in the viewing agent's LiDAR frame (CARLA,
+left-handed); world poses are ``ego_to_world @ lidar_to_ego @ p_lidar`` in CARLA's world, then
+converted once by :func:`ccot.geometry.carla_to_right_handed`. Loading tracks opens no image.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ccot.data.calib import load_calibration
+from ccot.data.errors import DataError
+from ccot.data.types import (
+    AGENTS,
+    CAMERAS,
+    CLASSES,
+    DEFAULT_EGO_SIZE_M,
+    DT_S,
+    STATIC_ID_MIN,
+    TIMES_OF_DAY,
+    WEATHERS,
+    ActorTracks,
+    Calibration,
+    EgoTrack,
+    Scenario,
+    ScenarioMeta,
+    ScenarioRef,
+)
+from ccot.geometry import carla_to_right_handed, velocity_carla_to_right_handed, yaw_of_rotation
+
+SPLIT_DIRS = {"train": "train", "val": "val", "test": "test", "DeepAccident_mini": "mini"}
+SPLIT_FILES = ("train", "val", "test")
+_TYPE_DIR_RE = re.compile(r"^type\d+_subtype\d+_(accident|normal)$")
+_NAME_RE = re.compile(r"^(?P<town>Town[0-9A-Za-z]+)_type(?P<type>\d+)_subtype(?P<subtype>\d+)_scenario(?P<index>\d+)$")
+_COLLIDING_ROLES = ("ego", "other", "ego_behind", "other_behind", "none")
+_AGENT_ID_ORDER = ("ego", "ego_behind", "other", "other_behind")
+_LABEL_TOKENS = 13
+SELF_ID = -100
+UNTRACKED_ID = -1
+
+
+@dataclass(frozen=True)
+class LoaderConfig:
+    """How to read a scenario.
+
+    Attributes:
+        agent: the viewing agent whose label files and pose define the ego.
+        velocity_source: ``recomputed`` (central differences of the 10 Hz world tracks, the
+            default because the frame of the stored vx, vy is disputed) or ``stored``
+            (the files' vx, vy, read as CARLA world axes).
+        collision_frame_offset: added to the last saved frame to give the collision frame
+            of an accident recording (0: the recording stops at the impact).
+        min_frames: scenarios with fewer label files are refused (the official split script
+            drops those with 5 or fewer).
+        cameras: cameras whose calibration is required and whose image paths are listed.
+    """
+
+    agent: str = "ego_vehicle"
+    velocity_source: str = "recomputed"
+    collision_frame_offset: int = 0
+    min_frames: int = 6
+    cameras: tuple[str, ...] = CAMERAS
+
+    def __post_init__(self) -> None:
+        if self.agent not in AGENTS:
+            raise ValueError(f"LoaderConfig.agent={self.agent!r}; expected one of {AGENTS}")
+        if self.velocity_source not in ("recomputed", "stored"):
+            raise ValueError(f"LoaderConfig.velocity_source={self.velocity_source!r}; expected 'recomputed' or 'stored'")
+        unknown = set(self.cameras) - set(CAMERAS)
+        if unknown:
+            raise ValueError(f"LoaderConfig.cameras has unknown cameras {sorted(unknown)}; expected a subset of {CAMERAS}")
+        if self.min_frames < 2:
+            raise ValueError(f"LoaderConfig.min_frames={self.min_frames}; needs at least 2 frames")
+
+    @classmethod
+    def from_cfg(cls, cfg) -> LoaderConfig:
+        """Build from a Hydra/dict config node with the same keys (missing keys keep defaults)."""
+        kwargs = {k: cfg[k] for k in ("agent", "velocity_source", "collision_frame_offset", "min_frames") if k in cfg}
+        if "cameras" in cfg:
+            kwargs["cameras"] = tuple(cfg["cameras"])
+        return cls(**kwargs)
+
+
+# ----------------------------------------------------------------------------------------------
+# Discovery and splits
+
+
+def _type_dirs(root: Path) -> list[Path]:
+    return sorted(p for p in root.iterdir() if p.is_dir() and _TYPE_DIR_RE.match(p.name))
+
+
+def _read_split_files(root: Path) -> dict[tuple[str, str], str]:
+    """``(scenario_type, name) -> split`` from ``train/val/test.txt`` at the root or in ``split_txt_files/``."""
+    assignment: dict[tuple[str, str], str] = {}
+    for folder in (root, root / "split_txt_files"):
+        for split in SPLIT_FILES:
+            path = folder / f"{split}.txt"
+            if not path.is_file():
+                continue
+            for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+                if not line.strip():
+                    continue
+                parts = line.split()
+                if len(parts) != 2 or not _TYPE_DIR_RE.match(parts[0]):
+                    raise DataError(path, f"expected '<scenario_type> <scenario_name>', got {line!r}", line=lineno)
+                key = (parts[0], parts[1])
+                if key in assignment and assignment[key] != split:
+                    raise DataError(path, f"{parts[0]} {parts[1]} is also listed in {assignment[key]}.txt", line=lineno)
+                assignment[key] = split
+        if assignment:
+            break
+    return assignment
+
+
+def discover_scenarios(root: Path | str, agent: str = "ego_vehicle") -> list[ScenarioRef]:
+    """Every scenario under a DeepAccident root, sorted by (type, name).
+
+    A scenario is listed when it has a meta file or a label folder for ``agent``, so that one
+    missing either is reported by :func:`load_scenario` rather than silently skipped.
+
+    Raises:
+        DataError: the root does not exist or holds no scenario-type folder.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(root, "DeepAccident root not found (expected a folder of <type>_<subtype>_<accident|normal> folders)")
+    roots: list[tuple[Path, str | None]] = []
+    split_roots = [(root / d, s) for d, s in SPLIT_DIRS.items() if (root / d).is_dir()]
+    if split_roots and any(_type_dirs(r) for r, _ in split_roots):
+        roots = split_roots
+    else:
+        roots = [(root, None)]
+    split_of = _read_split_files(root)
+    refs: list[ScenarioRef] = []
+    for base, split in roots:
+        for type_dir in _type_dirs(base):
+            names = {p.stem for p in (type_dir / "meta").glob("*.txt")}
+            label_root = type_dir / agent / "label"
+            if label_root.is_dir():
+                names |= {p.name for p in label_root.iterdir() if p.is_dir()}
+            for name in sorted(names):
+                refs.append(ScenarioRef(name, type_dir.name, type_dir, split or split_of.get((type_dir.name, name))))
+    if not refs:
+        raise DataError(root, "no scenario found (expected <root>/<type>_<subtype>_<accident|normal>/meta/*.txt, "
+                              "or the same under train/ val/ test/ DeepAccident_mini/)")
+    return sorted(refs, key=lambda r: (r.split or "", r.scenario_type, r.name))
+
+
+# ----------------------------------------------------------------------------------------------
+# Meta file
+
+
+def _split_preset(preset: str, path: Path) -> tuple[str, str]:
+    for tod in TIMES_OF_DAY:
+        if preset.endswith(tod) and preset[: -len(tod)] in WEATHERS:
+            return preset[: -len(tod)], tod
+    raise DataError(path, f"unknown CARLA preset {preset!r}; expected <weather><time> with weather in {WEATHERS} "
+                          f"and time in {TIMES_OF_DAY}", line=1)
+
+
+def _keyed_line(lines: list[str], index: int, key: str, path: Path) -> str:
+    line = lines[index].strip()
+    if not line.startswith(key + ":"):
+        raise DataError(path, f"expected a line starting with '{key}:', got {lines[index]!r}", line=index + 1)
+    return line[len(key) + 1 :].strip()
+
+
+def parse_meta(path: Path, name: str) -> ScenarioMeta:
+    """Parse ``meta/<scenario>.txt`` (7 lines, see the format reference)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise DataError(path, "meta file missing (expected the 7-line scenario meta file)") from None
+    lines = text.splitlines()
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if len(lines) != 7:
+        raise DataError(path, f"meta file has {len(lines)} lines; expected 7")
+    head = lines[0].split()
+    if len(head) != 9:
+        raise DataError(path, f"meta line 1 has {len(head)} tokens; expected 9 "
+                              "('<Preset> id1 cls1 id2 cls2 intensity flag side N')", line=1)
+    weather, tod = _split_preset(head[0], path)
+    try:
+        simulated = int(head[8])
+    except ValueError:
+        raise DataError(path, f"meta line 1 token 9 {head[8]!r} is not an integer frame count", line=1) from None
+    if head[1:8] == ["-1"] * 7:
+        ids = classes = intensity = flag = side = None
+    else:
+        try:
+            ids = (int(head[1]), int(head[3]))
+            intensity = float(head[5])
+        except ValueError:
+            raise DataError(path, f"meta line 1: ids {head[1]!r}, {head[3]!r} must be integers and intensity "
+                                  f"{head[5]!r} a number", line=1) from None
+        classes = (head[2], head[4])
+        for cls in classes:
+            if cls not in CLASSES:
+                raise DataError(path, f"meta line 1: unknown class {cls!r}; expected one of {CLASSES}", line=1)
+        flag, side = head[6], head[7]
+    roles = tuple(_keyed_line(lines, 1, "colliding agents", path).split())
+    if len(roles) != 2 or any(r not in _COLLIDING_ROLES for r in roles):
+        raise DataError(path, f"expected two roles from {_COLLIDING_ROLES}, got {roles}", line=2)
+    id_tokens = _keyed_line(lines, 2, "agents id", path).split()
+    try:
+        agent_ids = dict(zip(_AGENT_ID_ORDER, (int(t) for t in id_tokens), strict=True))
+    except ValueError:
+        raise DataError(path, f"expected 4 integer agent ids (ego, ego_behind, other, other_behind), got {id_tokens}",
+                        line=3) from None
+    m = _NAME_RE.match(name)
+    if m is None:
+        raise DataError(path, f"scenario name {name!r} does not match Town<XX>_type<NNN>_subtype<NNNN>_scenario<NNNNN>")
+    return ScenarioMeta(
+        carla_preset=head[0],
+        weather=weather,
+        time_of_day=tod,
+        colliding_ids=ids,
+        colliding_classes=classes,
+        collision_intensity=intensity,
+        collision_flag=flag,
+        impact_side=side,
+        simulated_frames=simulated,
+        colliding_agents=roles,  # type: ignore[arg-type]
+        agent_ids=agent_ids,
+        road_type=_keyed_line(lines, 3, "road_type", path),
+        spawn_side=_keyed_line(lines, 4, "another_vehicle_spawn_side", path),
+        ego_direction=_keyed_line(lines, 5, "ego_vehicle_direction", path),
+        other_direction=_keyed_line(lines, 6, "other_vehicle_direction", path),
+        town=m["town"],
+        type_id=int(m["type"]),
+        subtype_id=int(m["subtype"]),
+        scenario_index=int(m["index"]),
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Label files
+
+
+def _frame_files(folder: Path, name: str, suffix: str) -> dict[int, Path]:
+    pattern = re.compile(rf"^{re.escape(name)}_(\d+){re.escape(suffix)}$")
+    out: dict[int, Path] = {}
+    for p in folder.iterdir():
+        m = pattern.match(p.name)
+        if m:
+            out[int(m.group(1))] = p
+    return out
+
+
+def list_label_frames(ref: ScenarioRef, agent: str, min_frames: int) -> tuple[np.ndarray, list[Path]]:
+    """Contiguous frame numbers and label paths of one agent's recording."""
+    folder = ref.agent_dir(agent) / "label" / ref.name
+    if not folder.is_dir():
+        raise DataError(folder, f"label folder missing (expected {agent}/label/{ref.name}/{ref.name}_NNN.txt files)")
+    files = _frame_files(folder, ref.name, ".txt")
+    if len(files) < min_frames:
+        raise DataError(folder, f"{len(files)} label files; expected at least {min_frames} frames")
+    frames = np.array(sorted(files), dtype=np.int64)
+    gaps = np.flatnonzero(np.diff(frames) != 1)
+    if gaps.size:
+        missing = list(range(int(frames[gaps[0]]) + 1, int(frames[gaps[0] + 1])))
+        raise DataError(folder, f"frames missing in the middle of the recording: {missing[:10]} "
+                                f"(expected contiguous frames {frames[0]}..{frames[-1]})")
+    return frames, [files[int(f)] for f in frames]
+
+
+@dataclass
+class LabelRows:
+    """All label rows of one agent's recording, one array entry per object row."""
+
+    header_velocity: np.ndarray  # (T, 2) line 1 vx, vy as stored (CARLA axes)
+    frame_index: np.ndarray  # (R,) index into the recording's frames
+    line: np.ndarray  # (R,) 1-based line number in its file
+    category: np.ndarray  # (R,) str
+    xyz: np.ndarray  # (R, 3) box centre, LiDAR frame (left-handed)
+    lwh: np.ndarray  # (R, 3)
+    yaw: np.ndarray  # (R,) LiDAR frame
+    velocity: np.ndarray  # (R, 2) as stored
+    ids: np.ndarray  # (R,) int64
+    num_lidar_pts: np.ndarray  # (R,) int64
+    visible: np.ndarray  # (R,) bool
+
+
+def _locate_bad_number(rows: list[list[str]], cols: slice, paths: list[Path], fidx: list[int], lines: list[int]):
+    for r, tokens in enumerate(rows):
+        for c in range(cols.start, cols.stop):
+            try:
+                value = float(tokens[c])
+            except ValueError:
+                raise DataError(paths[fidx[r]], f"token {c + 1} {tokens[c]!r} is not a number", line=lines[r]) from None
+            if not np.isfinite(value):
+                raise DataError(paths[fidx[r]], f"token {c + 1} is {tokens[c]!r}; expected a finite number",
+                                line=lines[r])
+
+
+def parse_label_files(paths: list[Path]) -> LabelRows:
+    """Parse one agent's label files in one pass into numpy arrays.
+
+    Raises:
+        DataError: naming the file and line of a wrong token count, a non-number, NaN or inf,
+            an unknown class, a bad visibility flag or id.
+    """
+    header = np.empty((len(paths), 2), dtype=np.float64)
+    rows: list[list[str]] = []
+    fidx: list[int] = []
+    lines: list[int] = []
+    for i, path in enumerate(paths):
+        text = path.read_text(encoding="utf-8")
+        file_lines = text.split("\n")
+        if file_lines and file_lines[-1] == "":
+            file_lines.pop()
+        if not file_lines:
+            raise DataError(path, "empty label file; expected a 'vx vy' header line", line=1)
+        head = file_lines[0].split()
+        if len(head) != 2:
+            raise DataError(path, f"header has {len(head)} tokens; expected 2 ('vx vy')", line=1)
+        try:
+            header[i] = (float(head[0]), float(head[1]))
+        except ValueError:
+            raise DataError(path, f"header {file_lines[0]!r} is not two numbers", line=1) from None
+        if not np.all(np.isfinite(header[i])):
+            raise DataError(path, f"header {file_lines[0]!r} holds NaN or inf", line=1)
+        for j, line in enumerate(file_lines[1:], start=2):
+            tokens = line.split()
+            if len(tokens) != _LABEL_TOKENS:
+                if not tokens:
+                    raise DataError(path, "empty line; expected a 13-token object row", line=j)
+                raise DataError(path, f"{len(tokens)} tokens; expected {_LABEL_TOKENS} "
+                                      "(class x y z l w h yaw vx vy id num_lidar_pts visible)", line=j)
+            rows.append(tokens)
+            fidx.append(i)
+            lines.append(j)
+    table = np.array(rows, dtype=str).reshape(-1, _LABEL_TOKENS)
+    try:
+        numbers = table[:, 1:10].astype(np.float64)
+    except ValueError:
+        _locate_bad_number(rows, slice(1, 10), paths, fidx, lines)
+        raise
+    if not np.all(np.isfinite(numbers)):
+        _locate_bad_number(rows, slice(1, 10), paths, fidx, lines)
+    category = table[:, 0]
+    unknown = ~np.isin(category, CLASSES)
+    if unknown.any():
+        r = int(np.flatnonzero(unknown)[0])
+        raise DataError(paths[fidx[r]], f"unknown class {str(category[r])!r}; expected one of {CLASSES}", line=lines[r])
+    try:
+        ids = table[:, 10].astype(np.int64)
+        pts = table[:, 11].astype(np.int64)
+    except ValueError:
+        for r, tokens in enumerate(rows):
+            for c in (10, 11):
+                if not re.fullmatch(r"-?\d+", tokens[c]):
+                    raise DataError(paths[fidx[r]], f"token {c + 1} {tokens[c]!r} is not an integer "
+                                                    f"({'object id' if c == 10 else 'num_lidar_pts'})",
+                                    line=lines[r]) from None
+        raise
+    vis_token = table[:, 12]
+    bad_vis = ~np.isin(vis_token, ("True", "False"))
+    if bad_vis.any():
+        r = int(np.flatnonzero(bad_vis)[0])
+        raise DataError(paths[fidx[r]], f"visibility {str(vis_token[r])!r}; expected True or False", line=lines[r])
+    return LabelRows(
+        header_velocity=header,
+        frame_index=np.asarray(fidx, dtype=np.int64),
+        line=np.asarray(lines, dtype=np.int64),
+        category=category,
+        xyz=numbers[:, 0:3],
+        lwh=numbers[:, 3:6],
+        yaw=numbers[:, 6],
+        velocity=numbers[:, 7:9],
+        ids=ids,
+        num_lidar_pts=pts,
+        visible=vis_token == "True",
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Tracks
+
+
+def finite_difference_velocity(xy: np.ndarray, present: np.ndarray, dt: float = DT_S) -> tuple[np.ndarray, np.ndarray]:
+    """Velocities from positions sampled every ``dt``: central differences, one-sided at track ends.
+
+    Args:
+        xy: (..., T, 2) positions; entries where ``present`` is False are ignored.
+        present: (..., T) which samples exist.
+
+    Returns:
+        (velocity (..., T, 2), defined (..., T)): ``defined`` is False for isolated samples
+        (no neighbour present), whose velocity is left 0.
+    """
+    nxt = present[..., 1:] & present[..., :-1]  # (..., T-1): step t -> t+1 exists
+    step = np.where(nxt[..., None], (xy[..., 1:, :] - xy[..., :-1, :]) / dt, 0.0)
+    fwd = np.zeros_like(xy)
+    bwd = np.zeros_like(xy)
+    has_fwd = np.zeros(present.shape, dtype=bool)
+    has_bwd = np.zeros(present.shape, dtype=bool)
+    fwd[..., :-1, :] = step
+    has_fwd[..., :-1] = nxt
+    bwd[..., 1:, :] = step
+    has_bwd[..., 1:] = nxt
+    both = has_fwd & has_bwd
+    vel = np.where(both[..., None], (fwd + bwd) / 2.0, np.where(has_fwd[..., None], fwd, bwd))
+    defined = has_fwd | has_bwd
+    return np.where(defined[..., None], vel, 0.0), defined
+
+
+def _build_tracks(
+    rows: LabelRows, agent_pose: np.ndarray, num_frames: int, cfg: LoaderConfig, paths: list[Path]
+) -> tuple[ActorTracks, np.ndarray, int]:
+    """Other actors' world tracks and the agent's own box size from its label rows.
+
+    Args:
+        agent_pose: (T, 4, 4) ``ego_to_world @ lidar_to_ego`` per frame (CARLA world).
+
+    Returns:
+        (tracks, self_size (3,), untracked_rows_dropped)
+    """
+    is_self = rows.ids == SELF_ID
+    # The agent's own box: median over frames of the id -100 rows.
+    self_frames = rows.frame_index[is_self]
+    if np.unique(self_frames).size != self_frames.size:
+        r = np.flatnonzero(is_self)[np.flatnonzero(np.diff(np.sort(self_frames)) == 0)[0]]
+        raise DataError(paths[rows.frame_index[r]], "two self rows (id -100) in one file; expected at most one")
+    self_size = np.median(rows.lwh[is_self], axis=0) if is_self.any() else np.array(DEFAULT_EGO_SIZE_M)
+    untracked = rows.ids == UNTRACKED_ID
+    keep = ~(is_self | untracked)
+    bad_ids = keep & (rows.ids < 0)
+    if bad_ids.any():
+        r = int(np.flatnonzero(bad_ids)[0])
+        raise DataError(paths[rows.frame_index[r]], f"object id {rows.ids[r]}; expected a CARLA id >= 0, "
+                                                    "-1 (untracked) or -100 (self)", line=int(rows.line[r]))
+    f = rows.frame_index[keep]
+    ids_all = rows.ids[keep]
+    ids, actor = np.unique(ids_all, return_inverse=True)
+    n = ids.size
+    flat = actor * num_frames + f
+    if np.unique(flat).size != flat.size:
+        sorted_idx = np.argsort(flat, kind="stable")
+        dup = sorted_idx[np.flatnonzero(np.diff(flat[sorted_idx]) == 0)[0] + 1]
+        r = np.flatnonzero(keep)[dup]
+        raise DataError(paths[rows.frame_index[r]], f"object id {rows.ids[r]} appears twice in one file",
+                        line=int(rows.line[r]))
+    # World pose: world = agent_pose @ p_lidar (CARLA, left-handed), then to right-handed.
+    pose = agent_pose[f]  # (R, 4, 4)
+    p = np.concatenate([rows.xyz[keep], np.ones((f.size, 1))], axis=1)
+    world_lh = np.einsum("rij,rj->ri", pose, p)[:, :3]
+    yaw_lh = rows.yaw[keep] + yaw_of_rotation(pose)
+    world, yaw = carla_to_right_handed(world_lh, yaw_lh)
+    stored_v = velocity_carla_to_right_handed(rows.velocity[keep])
+
+    present = np.zeros((n, num_frames), dtype=bool)
+    present[actor, f] = True
+    xyz = np.full((n, num_frames, 3), np.nan)
+    xyz[actor, f] = world
+    yaw_t = np.full((n, num_frames), np.nan)
+    yaw_t[actor, f] = np.arctan2(np.sin(yaw), np.cos(yaw))
+    stored = np.full((n, num_frames, 2), np.nan)
+    stored[actor, f] = stored_v
+    lwh = np.full((n, num_frames, 3), np.nan)
+    lwh[actor, f] = rows.lwh[keep]
+    sizes = np.nanmedian(lwh, axis=1) if n else np.zeros((0, 3))
+    pts = np.zeros((n, num_frames), dtype=np.int64)
+    pts[actor, f] = rows.num_lidar_pts[keep]
+    vis = np.zeros((n, num_frames), dtype=bool)
+    vis[actor, f] = rows.visible[keep]
+    # Category: the class of each actor's first row (rows are read in frame order).
+    _, first_row = np.unique(ids_all, return_index=True)
+    categories = [str(c) for c in rows.category[keep][first_row]]
+    is_static = ids >= STATIC_ID_MIN
+
+    if cfg.velocity_source == "stored":
+        velocity = np.where(present[..., None], stored, np.nan)
+    else:
+        velocity, defined = finite_difference_velocity(np.nan_to_num(xyz[..., :2]), present)
+        # An isolated sample has no neighbour to difference with: fall back to the stored value.
+        lone = present & ~defined
+        velocity = np.where(lone[..., None], np.nan_to_num(stored), velocity)
+        velocity = np.where(present[..., None], velocity, np.nan)
+    velocity = np.where(is_static[:, None, None] & present[..., None], 0.0, velocity)
+    tracks = ActorTracks(
+        ids=ids.astype(np.int64),
+        categories=categories,
+        sizes=sizes,
+        is_static=is_static,
+        present=present,
+        xyz=xyz,
+        yaw=yaw_t,
+        velocity=velocity,
+        stored_velocity=stored,
+        num_lidar_pts=pts,
+        visible=vis,
+    )
+    return tracks, self_size, int(untracked.sum())
+
+
+def load_scenario(ref: ScenarioRef, cfg: LoaderConfig | None = None) -> Scenario:
+    """Load one scenario as seen by ``cfg.agent``: meta, tracks, calibration, image paths.
+
+    Raises:
+        DataError: any bad input, naming the file (and line) and what was expected.
+    """
+    cfg = cfg or LoaderConfig()
+    meta = parse_meta(ref.meta_path, ref.name)
+    if meta.is_accident != ref.is_accident:
+        raise DataError(ref.meta_path, f"meta line 1 says {'accident' if meta.is_accident else 'no collision'} "
+                                       f"but the scenario lies under {ref.scenario_type}", line=1)
+    frames, label_paths = list_label_frames(ref, cfg.agent, cfg.min_frames)
+    calib_dir = ref.agent_dir(cfg.agent) / "calib" / ref.name
+    calibs = [load_calibration(calib_dir / f"{ref.name}_{int(fr):03d}.pkl", cfg.cameras) for fr in frames]
+    ego_to_world = np.stack([c["ego_to_world"] for c in calibs])
+    lidar_to_ego = np.stack([c["lidar_to_ego"] for c in calibs])
+    calibration = Calibration(
+        ego_to_world=ego_to_world,
+        lidar_to_ego=lidar_to_ego,
+        lidar_to_camera={cam: np.stack([c[f"lidar_to_{cam}"] for c in calibs]) for cam in cfg.cameras},
+        intrinsic={cam: np.stack([c[f"intrinsic_{cam}"] for c in calibs]) for cam in cfg.cameras},
+    )
+    rows = parse_label_files(label_paths)
+    num_frames = frames.size
+    actors, self_size, dropped = _build_tracks(rows, ego_to_world @ lidar_to_ego, num_frames, cfg, label_paths)
+
+    ego_xyz, ego_yaw = carla_to_right_handed(ego_to_world[:, :3, 3], yaw_of_rotation(ego_to_world))
+    ego_yaw = np.arctan2(np.sin(ego_yaw), np.cos(ego_yaw))
+    stored_v = velocity_carla_to_right_handed(rows.header_velocity)
+    if cfg.velocity_source == "stored":
+        ego_v = stored_v
+    else:
+        ego_v, _ = finite_difference_velocity(ego_xyz[:, :2], np.ones(num_frames, dtype=bool))
+    ego = EgoTrack(
+        xyz=ego_xyz,
+        yaw=ego_yaw,
+        velocity=ego_v,
+        speed=np.linalg.norm(ego_v, axis=1),
+        size=np.asarray(self_size, dtype=np.float64),
+        stored_velocity=stored_v,
+    )
+    camera_paths = {
+        cam: [ref.agent_dir(cfg.agent) / cam / ref.name / f"{ref.name}_{int(fr):03d}.jpg" for fr in frames]
+        for cam in cfg.cameras
+    }
+    collision_frame = int(frames[-1]) + cfg.collision_frame_offset if ref.is_accident else None
+    return Scenario(
+        ref=ref,
+        agent=cfg.agent,
+        meta=meta,
+        frames=frames,
+        ego=ego,
+        actors=actors,
+        calibration=calibration,
+        camera_paths=camera_paths,
+        collision_frame=collision_frame,
+        untracked_rows_dropped=dropped,
+    )
