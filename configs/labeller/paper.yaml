@@ -1,0 +1,26 @@
+# The C-CoT labeller with the paper's values (section III-C/D). Units in the comments.
+window:
+  history_s: 1.5            # [s] T_h: ego/vehicle states at 10 Hz, 16 samples t-1.5 ... t
+  future_s: 3.0             # [s] T_p: planning horizon
+  camera_period_s: 0.5      # [s] front cameras at 2 Hz: t-1.5, t-1.0, t-0.5, t (12 images)
+  stride_s: 1.0             # [s] between analysis frames of one scenario
+  normal_skip_s: 2.0        # [s] spawn transient skipped before a normal scene's first history sample
+  accident_lead_s: 0.5      # [s] the latest accident window ends this long before the impact
+  max_windows_normal: 5     # per scenario and agent (5 + 3 per twin pair ~ the paper's 2,496 / 948 mix)
+  max_windows_accident: 3   # per scenario and agent
+  history_radius_m: 30.0    # [m] vehicles whose history the prompt shows
+  cameras: [Camera_FrontLeft, Camera_Front, Camera_FrontRight]
+ttc:
+  horizon_s: 3.0            # [s] constant-velocity look-ahead of one TTC evaluation
+  dt_s: 0.1                 # [s] its step
+  threshold_s: 3.0          # [s] TTC below this is Unsafe
+tree:
+  short_term_s: 1.0         # [s] T_s: short-term action over [t, t+1 s], long-term over [t+1 s, t+3 s]
+  accel_mps2: {acc: 2.0, main: 0.0, dec: -2.0}   # [m/s^2] the paper's 2 m/s^2 increments
+  v_max_mps: 30.0           # [m/s] rollout speed clamp (and >= 0: no reversing)
+  first_ttc_step: 1         # leaf min TTC over rollout steps 1..30 (0.1 ... 3.0 s)
+pre_impact_s: 3.0           # [s] accident frames this close to the collision frame are Unsafe
+ttc_classes: [car, van, truck, cyclist, motorcycle, pedestrian]   # actors counted for TTC (props included)
+stationary_speed_mps: 0.5   # [m/s] behaviour "stationary" below this over the recorded future
+stopping_speed_mps: 1.0     # [m/s] behaviour "stopping": ends below this having started above
+turn_angle_rad: 0.5         # [rad] heading change over the future that counts as turning

@@ -1,0 +1,222 @@
+"""Sliding windows over a scenario: which analysis frames, the history-only input, the future.
+
+Times are stated in seconds in :class:`WindowConfig` and turned into 10 Hz frame counts in one
+place (:meth:`WindowConfig.frames`). Two views of a window exist and never mix:
+:func:`window_input` reads frames up to the analysis frame only (what the prompt may see);
+:func:`future_states` reads the recorded future (what the labels are made of).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from ccot.data.types import DT_S, FRONT_CAMERAS, VEHICLE_CLASSES, Scenario
+from ccot.geometry import to_local_frame
+from ccot.labels.inputs import ActorHistory, CameraImage, WindowInput
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    """Sliding-window sampling, in seconds (paper defaults)."""
+
+    history_s: float = 1.5  # [s] T_h: 16 samples at 10 Hz, t-1.5 ... t
+    future_s: float = 3.0  # [s] T_p
+    camera_period_s: float = 0.5  # [s] front cameras at 2 Hz: t-1.5, t-1.0, t-0.5, t
+    stride_s: float = 1.0  # [s] between consecutive analysis frames
+    normal_skip_s: float = 2.0  # [s] spawn transient skipped before the first history sample of a normal scene
+    accident_lead_s: float = 0.5  # [s] the last accident window ends this long before the impact
+    max_windows_normal: int = 5  # per scenario and agent
+    max_windows_accident: int = 3  # per scenario and agent
+    history_radius_m: float = 30.0  # [m] vehicles shown in the prompt: within this distance at t
+    cameras: tuple[str, ...] = FRONT_CAMERAS
+
+    @staticmethod
+    def frames(seconds: float) -> int:
+        """Seconds -> whole 10 Hz frames (the one conversion)."""
+        n = round(seconds / DT_S)
+        if abs(n * DT_S - seconds) > 1e-6:
+            raise ValueError(f"{seconds} s is not a whole number of 0.1 s frames")
+        return int(n)
+
+    @classmethod
+    def from_cfg(cls, cfg) -> WindowConfig:
+        kw = {k: cfg[k] for k in cls.__dataclass_fields__ if k in cfg}
+        if "cameras" in kw:
+            kw["cameras"] = tuple(kw["cameras"])
+        return cls(**kw)
+
+
+def analysis_frames(scenario: Scenario, cfg: WindowConfig) -> tuple[list[int], Counter]:
+    """Indices (into the scenario's frames) of the analysis frames, and skipped windows by reason.
+
+    Normal scenes: forward from ``normal_skip_s + history_s`` with ``stride_s``. Accident scenes:
+    backward from ``accident_lead_s`` before the collision frame with the same stride. A window
+    without the full history is skipped and counted.
+    """
+    hist = cfg.frames(cfg.history_s)
+    stride = cfg.frames(cfg.stride_s)
+    skipped: Counter = Counter()
+    n = scenario.num_frames
+    if scenario.collision_frame is not None:
+        last = scenario.frame_index(min(scenario.collision_frame, int(scenario.frames[-1]))) - cfg.frames(cfg.accident_lead_s)
+        candidates = [last - k * stride for k in range(cfg.max_windows_accident)]
+    else:
+        first = cfg.frames(cfg.normal_skip_s) + hist
+        candidates = list(range(first, n, stride))[: cfg.max_windows_normal]
+        if not candidates:
+            skipped["recording shorter than spawn skip + history"] += 1
+    chosen = []
+    for idx in candidates:
+        if idx - hist < 0:
+            skipped["insufficient history"] += 1
+        else:
+            chosen.append(idx)
+    return sorted(chosen), skipped
+
+
+# ----------------------------------------------------------------------------------------------
+# History (what the prompt may see)
+
+
+@dataclass(frozen=True)
+class History:
+    """A scenario truncated at the analysis frame: every array ends at index ``t`` inclusive."""
+
+    scenario: str
+    scenario_type: str
+    agent: str
+    frame: int
+    ego_xy: npt.NDArray[np.float64]  # (t+1, 2) world
+    ego_yaw: npt.NDArray[np.float64]  # (t+1,)
+    ego_speed: npt.NDArray[np.float64]  # (t+1,)
+    actor_ids: npt.NDArray[np.int64]
+    actor_categories: tuple[str, ...]
+    actor_present: npt.NDArray[np.bool_]  # (N, t+1)
+    actor_xy: npt.NDArray[np.float64]  # (N, t+1, 2)
+    camera_paths: dict[str, list[str]]  # camera -> (t+1,) paths
+
+
+def history_of(scenario: Scenario, index: int) -> History:
+    """Copy out everything up to and including frame ``index``; nothing later survives."""
+    s = slice(0, index + 1)
+    return History(
+        scenario=scenario.name,
+        scenario_type=scenario.ref.scenario_type,
+        agent=scenario.agent,
+        frame=int(scenario.frames[index]),
+        ego_xy=scenario.ego.xyz[s, :2].copy(),
+        ego_yaw=scenario.ego.yaw[s].copy(),
+        ego_speed=scenario.ego.speed[s].copy(),
+        actor_ids=scenario.actors.ids.copy(),
+        actor_categories=tuple(scenario.actors.categories),
+        actor_present=scenario.actors.present[:, s].copy(),
+        actor_xy=scenario.actors.xyz[:, s, :2].copy(),
+        camera_paths={cam: [str(p) for p in paths[s]] for cam, paths in scenario.camera_paths.items()},
+    )
+
+
+def window_input(history: History, cfg: WindowConfig) -> WindowInput:
+    """The model's input for one window, built from the history alone."""
+    t = history.ego_xy.shape[0] - 1
+    hist = cfg.frames(cfg.history_s)
+    idx = np.arange(t - hist, t + 1)
+    origin, heading = history.ego_xy[t], float(history.ego_yaw[t])
+    ego_local, _ = to_local_frame(history.ego_xy[idx], history.ego_yaw[idx], origin, heading)
+    actors = []
+    for n in range(history.actor_ids.size):
+        if not history.actor_present[n, t] or history.actor_categories[n] not in VEHICLE_CLASSES:
+            continue
+        if np.linalg.norm(history.actor_xy[n, t] - origin) > cfg.history_radius_m:
+            continue
+        xy = np.where(history.actor_present[n, idx, None], history.actor_xy[n, idx], np.nan)
+        local, _ = to_local_frame(xy, np.zeros(idx.size), origin, heading)
+        actors.append(ActorHistory(int(history.actor_ids[n]), history.actor_categories[n], local))
+    period = cfg.frames(cfg.camera_period_s)
+    images = tuple(
+        CameraImage(round((k - t) * DT_S, 3), cam, history.camera_paths[cam][k])
+        for k in range(t - hist, t + 1, period)
+        for cam in cfg.cameras
+    )
+    return WindowInput(
+        scenario=history.scenario,
+        scenario_type=history.scenario_type,
+        agent=history.agent,
+        frame=history.frame,
+        history_times_s=np.round((idx - t) * DT_S, 3),
+        ego_xy=ego_local,
+        ego_speed_mps=float(history.ego_speed[t]),
+        actors=tuple(actors),
+        images=images,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Future (what the labels are made of)
+
+
+@dataclass(frozen=True)
+class FutureStates:
+    """States at t, t+0.1, ..., t+T_p (K+1 steps), world frame; recorded where possible, else extended."""
+
+    ego_xy: npt.NDArray[np.float64]  # (K+1, 2)
+    ego_yaw: npt.NDArray[np.float64]  # (K+1,)
+    ego_velocity: npt.NDArray[np.float64]  # (K+1, 2)
+    ego_recorded_steps: int  # future steps (of K) taken from the recording
+    path_xy: npt.NDArray[np.float64]  # (P, 2) the ego's recorded path from t to the end of the recording
+    path_yaw: npt.NDArray[np.float64]  # (P,)
+    actor_index: npt.NDArray[np.int64]  # (N,) indices into scenario.actors of the actors present at t
+    actor_xy: npt.NDArray[np.float64]  # (N, K+1, 2)
+    actor_yaw: npt.NDArray[np.float64]  # (N, K+1)
+    actor_velocity: npt.NDArray[np.float64]  # (N, K+1, 2)
+    actor_extrapolated: npt.NDArray[np.bool_]  # (N, K+1)
+
+
+def future_states(scenario: Scenario, index: int, cfg: WindowConfig) -> FutureStates:
+    """Ego and actor states over the horizon; past a recording's end or an actor's disappearance
+    the ego continues along its last heading at its last speed and actors at constant velocity."""
+    k_max = cfg.frames(cfg.future_s)
+    last = scenario.num_frames - 1
+    steps = np.arange(k_max + 1)
+    frames = index + steps
+    rec = np.minimum(frames, last)
+    over = np.maximum(frames - last, 0) * DT_S  # [s] beyond the recording
+    ego = scenario.ego
+    last_dir = np.array([np.cos(ego.yaw[last]), np.sin(ego.yaw[last])])
+    ego_xy = ego.xyz[rec, :2] + over[:, None] * ego.speed[last] * last_dir
+    ego_vel = np.where((frames > last)[:, None], ego.speed[last] * last_dir, ego.velocity[rec])
+    ego_yaw = ego.yaw[rec]
+
+    acts = scenario.actors
+    present_t = np.flatnonzero(acts.present[:, index]) if len(acts) else np.zeros(0, dtype=np.int64)
+    pres = acts.present[present_t][:, rec] & (frames <= last)[None, :]  # (N, K+1)
+    # An actor is recorded until its first absence after t; from then on it is extrapolated.
+    run = np.cumprod(pres, axis=1).astype(bool)
+    last_rec = run.sum(axis=1) - 1  # (N,) steps since t of the last recorded state (>= 0)
+    src = index + last_rec
+    base_xy = acts.xyz[present_t, src, :2]
+    base_v = acts.velocity[present_t, src]
+    base_yaw = acts.yaw[present_t, src]
+    dt_over = np.maximum(steps[None, :] - last_rec[:, None], 0) * DT_S
+    rec_idx = np.minimum(index + steps[None, :], last)
+    rec_xy = acts.xyz[present_t[:, None], rec_idx, :2]
+    extrap_xy = base_xy[:, None, :] + dt_over[..., None] * base_v[:, None, :]
+    actor_xy = np.where(run[..., None], rec_xy, extrap_xy)
+    actor_v = np.where(run[..., None], acts.velocity[present_t[:, None], rec_idx], base_v[:, None, :])
+    actor_yaw = np.where(run, acts.yaw[present_t[:, None], rec_idx], base_yaw[:, None])
+    return FutureStates(
+        ego_xy=ego_xy,
+        ego_yaw=ego_yaw,
+        ego_velocity=ego_vel,
+        ego_recorded_steps=int(min(k_max, last - index)),
+        path_xy=ego.xyz[index:, :2],
+        path_yaw=ego.yaw[index:],
+        actor_index=present_t.astype(np.int64),
+        actor_xy=actor_xy,
+        actor_yaw=actor_yaw,
+        actor_velocity=actor_v,
+        actor_extrapolated=~run,
+    )
