@@ -192,8 +192,8 @@ def build_dataset(cfg: DictConfig, progress: bool = True) -> dict[str, Any]:
             for row in rows:
                 fh.write(json.dumps(row, ensure_ascii=False) + "\n")
     resolved = to_container(cfg)
-    resolved.pop("overwrite", None)
-    resolved.pop("progress", None)
+    for key in ("overwrite", "progress", "out_dir"):  # where and how it ran, not what it built
+        resolved.pop(key, None)
     manifest = {
         "ccot_version": __version__,
         "config": resolved,

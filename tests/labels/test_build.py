@@ -1,0 +1,93 @@
+"""`ccot build` end to end on hand-written DeepAccident files: records, splits, manifest, determinism."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import datasets
+import pytest
+
+from ccot.config import compose
+from ccot.data.types import ScenarioRef
+from ccot.labels.build import SplitConfig, assign_splits, build_dataset
+from ccot.labels.schema import CCoTTarget
+from tests.data.files import write_scenario
+
+NAMES = [f"Town03_type001_subtype0001_scenario{i:05d}" for i in range(1, 6)]
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("da")
+    for name in NAMES:
+        write_scenario(root, "type1_subtype1_accident", name, num_frames=40)
+        write_scenario(root, "type1_subtype1_normal", name, num_frames=45)
+    # One broken scenario: it is skipped, counted and reported, never silently dropped.
+    write_scenario(root, "type1_subtype2_normal", "Town05_type001_subtype0002_scenario00009", num_frames=3)
+    return root
+
+
+def _cfg(root, out, *extra):
+    return compose("build", [f"data_root={root}", f"out_dir={out}", "progress=false", *extra])
+
+
+def test_build_writes_records_and_is_byte_identical(root, tmp_path):
+    m1 = build_dataset(_cfg(root, tmp_path / "a"), progress=False)
+    build_dataset(_cfg(root, tmp_path / "b"), progress=False)
+    for name in ("train.jsonl", "val.jsonl", "manifest.json"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+    counts = m1["counts"]
+    per_type = {"accident": 0, "normal": 0}
+    rows = [json.loads(line) for s in ("train", "val") for line in (tmp_path / "a" / f"{s}.jsonl").open()]
+    for r in rows:
+        per_type["accident" if r["collision_scene"] else "normal"] += 1
+        CCoTTarget.model_validate(r["target"])
+        assert r["id"] == f"{r['scenario_type']}/{r['scenario']}/ego_vehicle/{r['frame']:03d}"
+        assert len([c for c in r["messages"][1]["content"] if c["type"] == "image"]) == 12
+    # Accident (40 frames): analysis indices 34, 24 and 14, the last lacking 1.5 s of history.
+    # Normal (45 frames): forward from index 35 (2 s spawn skip + 1.5 s history), one fits.
+    assert per_type == {"accident": 10, "normal": 5}
+    assert counts["total"]["windows"] == 15 and counts["total"]["collision_scene_windows"] == 10
+    assert counts["skipped_windows"] == {"insufficient history": 5}
+    assert counts["total"]["unsafe_windows"] >= 10  # every pre-impact accident window is Unsafe
+    assert m1["scan"]["loaded"] == 10 and len(m1["scan"]["skipped"]) == 1
+    assert "3 label files; expected at least 6 frames" in m1["scan"]["skipped"][0]["reason"]
+    assert m1["config_hash"] and m1["config"]["labeller"]["ttc"]["threshold_s"] == 3.0
+    ds = datasets.load_dataset("json", data_files=str(tmp_path / "a" / "train.jsonl"), split="train")
+    assert len(ds) == sum(1 for r in rows if r["split"] == "train")
+
+
+def test_no_scenario_or_twin_crosses_splits(root, tmp_path):
+    build_dataset(_cfg(root, tmp_path / "s", "agents=[ego_vehicle]"), progress=False)
+    split_of: dict[str, set[str]] = {}
+    for s in ("train", "val"):
+        for line in (tmp_path / "s" / f"{s}.jsonl").open():
+            r = json.loads(line)
+            split_of.setdefault(r["scenario"], set()).add(r["split"])
+    assert all(len(v) == 1 for v in split_of.values())
+    assert {"train", "val"} == set().union(*split_of.values())
+
+
+def test_assign_splits_stratified_grouped_deterministic():
+    refs = [ScenarioRef(f"Town03_type001_subtype0001_scenario{i:05d}", t, Path("/x"))
+            for i in range(50) for t in ("type1_subtype1_accident", "type1_subtype1_normal")]
+    refs += [ScenarioRef(f"Town04_type001_subtype0001_scenario{i:05d}", "type1_subtype1_normal", Path("/x"))
+             for i in range(50)]
+    a = assign_splits(refs, SplitConfig(seed=3))
+    assert a == assign_splits(refs, SplitConfig(seed=3)) and a != assign_splits(refs, SplitConfig(seed=4))
+    acc_val = sum(a[f"Town03_type001_subtype0001_scenario{i:05d}"] == "val" for i in range(50))
+    norm_val = sum(a[f"Town04_type001_subtype0001_scenario{i:05d}"] == "val" for i in range(50))
+    assert acc_val == 10 and norm_val == 10  # 20 % of each stratum
+
+
+def test_official_split_mode_requires_split_files(root, tmp_path):
+    with pytest.raises(ValueError, match="split.mode=official but .* is in no split file"):
+        build_dataset(_cfg(root, tmp_path / "o", "split.mode=official"), progress=False)
+
+
+def test_refuses_non_empty_out_dir(root, tmp_path):
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "keep.txt").write_text("x")
+    with pytest.raises(FileExistsError, match="overwrite=true"):
+        build_dataset(_cfg(root, tmp_path / "x"), progress=False)
