@@ -1,0 +1,35 @@
+# ccot eval: generate with a model and score, or score an existing generations file.
+#   ccot eval dataset=outputs/dataset adapter=outputs/train/full/adapter out_dir=outputs/eval/full
+#   ccot eval dataset=outputs/dataset model=Qwen/Qwen2.5-VL-7B-Instruct out_dir=outputs/eval/qwen_zeroshot
+#   ccot eval dataset=outputs/dataset generations=outputs/eval/full/generations.jsonl   # score only
+defaults:
+  - eval/metrics@metrics: default
+  - eval/family@family: qwen    # prompt adaptation per model family: qwen | llava | llama | internvl | deepseek
+  - _self_
+
+dataset: ???          # ccot build output dir (holds <split>.jsonl), or a records .jsonl file
+split: val
+limit: null           # score / generate only the first N records
+variant: full         # answer format: full | wo_cot | wo_cf | wo_meta (the prompt and the parser follow it)
+label: null           # free text stored in summary.json (tables use their own labels)
+generations: null     # FILE: score this generations.jsonl, load no model
+model: null           # HF id or path: base (with adapter), merged, or zero-shot model
+adapter: null         # LoRA adapter dir; its base comes from adapter_config.json unless model= is set
+out_dir: null         # required when generating; default for scoring: the generations file's folder
+backend: hf           # hf | vllm (optional dependency)
+batch_size: 4
+max_new_tokens: 1024
+min_pixels: null      # image budget per image (use the training run's); null = processor default
+max_pixels: null
+dtype: auto           # auto (bf16 on GPU, fp32 on CPU) | bf16 | fp16 | fp32
+device: auto
+vllm:
+  structured: false   # JSON-schema constrained decoding (report with and without)
+  batch_size: 64
+  max_model_len: 32768
+  gpu_memory_utilization: 0.9
+  tensor_parallel_size: 1
+print_summary: true
+
+metrics:
+  variant: ${variant}

@@ -1,0 +1,13 @@
+# ccot viz: one PNG per sample (bird's-eye view beside the three front cameras at t) and index.html.
+#   ccot viz dataset=outputs/dataset eval_dir=outputs/eval/full out_dir=outputs/viz/full
+dataset: ???          # ccot build output dir, or a records .jsonl file
+split: val
+eval_dir: null        # an eval output dir (per_sample.jsonl); null = draw the labels only
+out_dir: ???
+limit: 24             # samples to draw (null = all)
+select: first         # first | errors (collisions / wrong risk first) | random
+seed: 0
+dpi: 80
+bev_range_m: [-20.0, 40.0, -30.0, 30.0]   # x_min, x_max, y_min, y_max in the ego frame
+show_leaves: true
+show_cameras: true

@@ -1,0 +1,287 @@
+"""Generation: records -> ``generations.jsonl`` (``{"id", "text"}`` per line), resumable.
+
+Backends:
+
+- ``hf`` (default): transformers ``generate`` with greedy decoding, batched, left-padded. The model
+  is a fine-tuned LoRA adapter over its base, a merged model, or any HF image-text-to-text model
+  id/path used zero-shot. Loading goes through ``ccot.model.loading.load_for_inference`` when the
+  trainer's module provides it, else through ``AutoProcessor`` / ``AutoModelForImageTextToText`` /
+  ``peft.PeftModel`` here. Qwen-family prompts are built with ``ccot.model.processing.prompt_inputs``
+  (the trainer's pixel budget and template); other families through the processor's own
+  ``apply_chat_template``.
+- ``vllm``: optional, import-guarded; greedy, with or without structured JSON-schema outputs
+  (``ccot.labels.schema.json_schema(variant)``). vLLM is not a ccot dependency.
+
+Each batch's texts are appended to the output file as soon as they are decoded; a rerun skips the
+ids already present, so an interrupted run resumes where it stopped.
+
+Model families (``configs/eval/family/*.yaml``) adapt the prompt where a model needs it: a
+``system_role: false`` family gets the system text prepended to the user turn, ``max_images`` keeps
+only the most recent images, ``extra_instruction`` is appended to the task prompt, and
+``messages_hook`` names a ``module:function(messages, record, variant) -> messages`` for anything else.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import logging
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from ccot.eval.io import append_generations, read_generations
+from ccot.labels.prompt import messages_for_variant
+
+log = logging.getLogger(__name__)
+Messages = list[dict[str, Any]]
+
+
+# ----------------------------------------------------------------------------------------------
+# Prompts per model family
+
+
+def _resolve(dotpath: str) -> Callable:
+    module, func = dotpath.split(":")
+    return getattr(importlib.import_module(module), func)
+
+
+def adapt_messages(messages: Messages, family: dict[str, Any], record: dict[str, Any] | None = None,
+                   variant: str = "full") -> Messages:
+    """Apply a model family's prompt adaptations (see module docstring). Qwen: unchanged."""
+    msgs = json.loads(json.dumps(messages))  # deep copy
+    max_images = family.get("max_images")
+    if max_images is not None:
+        for m in msgs:
+            if m["role"] != "user":
+                continue
+            idx = [i for i, it in enumerate(m["content"]) if it.get("type") == "image"]
+            drop = set(idx[: max(0, len(idx) - int(max_images))])
+            m["content"] = [it for i, it in enumerate(m["content"]) if i not in drop]
+    extra = family.get("extra_instruction")
+    if extra:
+        user = next(m for m in msgs if m["role"] == "user")
+        user["content"][-1] = {"type": "text", "text": user["content"][-1]["text"] + "\n" + str(extra)}
+    if not family.get("system_role", True):
+        system = [m for m in msgs if m["role"] == "system"]
+        msgs = [m for m in msgs if m["role"] != "system"]
+        if system:
+            sys_text = "\n".join(it["text"] for m in system for it in m["content"] if it.get("type") == "text")
+            user = next(m for m in msgs if m["role"] == "user")
+            user["content"].insert(0, {"type": "text", "text": sys_text + "\n"})
+    hook = family.get("messages_hook")
+    if hook:
+        msgs = _resolve(hook)(msgs, record, variant)
+    return msgs
+
+
+def prompt_messages(record: dict[str, Any], variant: str, family: dict[str, Any]) -> Messages:
+    """The generation prompt of a record for ``variant``, adapted to the model family."""
+    return adapt_messages(messages_for_variant(record, variant, with_answer=False), family, record, variant)
+
+
+# ----------------------------------------------------------------------------------------------
+# HF backend
+
+
+def base_model_of_adapter(adapter_dir: str | Path) -> str:
+    """``base_model_name_or_path`` of a PEFT adapter directory."""
+    cfg_path = Path(adapter_dir) / "adapter_config.json"
+    if not cfg_path.is_file():
+        raise FileNotFoundError(f"{cfg_path} not found: adapter= must be a PEFT adapter directory")
+    base = json.loads(cfg_path.read_text()).get("base_model_name_or_path")
+    if not base:
+        raise ValueError(f"{cfg_path} names no base_model_name_or_path; pass model=BASE explicitly")
+    return base
+
+
+def load_model(model: str | None, adapter: str | None = None, dtype: str = "auto", device: str = "auto",
+               trust_remote_code: bool = False):
+    """``(model, processor)`` for inference: a base/merged/zero-shot model, optionally with a LoRA adapter.
+
+    Uses ``ccot.model.loading.load_for_inference`` when it exists (the trainer's loader).
+    """
+    if model is None:
+        if adapter is None:
+            raise ValueError("set model=ID_OR_PATH, adapter=DIR, or generations=FILE (scoring only)")
+        model = base_model_of_adapter(adapter)
+    try:
+        from ccot.model.loading import load_for_inference  # the trainer's loader, when present
+    except ImportError:
+        load_for_inference = None
+    if load_for_inference is not None and not trust_remote_code:
+        return load_for_inference(model, adapter_dir=adapter, dtype=dtype, device=None if device == "auto" else device)
+
+    import torch
+    from transformers import AutoModelForImageTextToText, AutoProcessor
+
+    torch_dtype = {"auto": "auto", "bf16": torch.bfloat16, "bfloat16": torch.bfloat16, "fp16": torch.float16,
+                   "float16": torch.float16, "fp32": torch.float32, "float32": torch.float32}[str(dtype)]
+    if torch_dtype == "auto":
+        torch_dtype = torch.bfloat16 if torch.cuda.is_available() else torch.float32
+    processor = AutoProcessor.from_pretrained(adapter if adapter and (Path(adapter) / "tokenizer_config.json").is_file() else model,
+                                              trust_remote_code=trust_remote_code)
+    kwargs: dict[str, Any] = {"dtype": torch_dtype, "trust_remote_code": trust_remote_code}
+    if device == "auto" and torch.cuda.is_available():
+        kwargs["device_map"] = "auto"
+    net = AutoModelForImageTextToText.from_pretrained(model, **kwargs)
+    if adapter:
+        from peft import PeftModel
+
+        net = PeftModel.from_pretrained(net, adapter)
+    if device not in ("auto",):
+        net = net.to(device)
+    net.eval()
+    return net, processor
+
+
+def _batch_inputs(processor, batch: Sequence[Messages], family: dict[str, Any], min_pixels, max_pixels):
+    if family.get("name", "qwen") == "qwen":
+        try:
+            from ccot.model.processing import prompt_inputs
+        except ImportError:
+            prompt_inputs = None
+        if prompt_inputs is not None:
+            return prompt_inputs(processor, batch, min_pixels, max_pixels)
+    # Generic path: the processor's own chat template loads the images from their paths.
+    tok = getattr(processor, "tokenizer", processor)
+    old = getattr(tok, "padding_side", None)
+    tok.padding_side = "left"
+    try:
+        fixed = [[{**m, "content": [({"type": "image", "path": it["image"]} if it.get("type") == "image" else it)
+                                    for it in m["content"]]} for m in msgs] for msgs in batch]
+        return processor.apply_chat_template(fixed, add_generation_prompt=True, tokenize=True, return_dict=True,
+                                             return_tensors="pt", padding=True, **dict(family.get("processor_kwargs") or {}))
+    finally:
+        if old is not None:
+            tok.padding_side = old
+
+
+def generate_hf(records: Sequence[dict[str, Any]], out_path: str | Path, *, model: str | None, adapter: str | None = None,
+                variant: str = "full", family: dict[str, Any] | None = None, batch_size: int = 4,
+                max_new_tokens: int = 1024, min_pixels: int | None = None, max_pixels: int | None = None,
+                dtype: str = "auto", device: str = "auto", loaded: tuple | None = None) -> dict[str, str]:
+    """Greedy generation for every record not yet in ``out_path``; returns all ``{id: text}``.
+
+    Args:
+        loaded: an already loaded ``(model, processor)`` pair (tests, notebooks); else loaded here.
+    """
+    import torch
+
+    family = dict(family or {"name": "qwen"})
+    done = read_generations(out_path)
+    todo = [r for r in records if r["id"] not in done]
+    log.info("generation: %d records, %d already in %s, %d to go", len(records), len(done), out_path, len(todo))
+    if not todo:
+        return done
+    net, processor = loaded if loaded is not None else load_model(
+        model, adapter, dtype, device, bool(family.get("trust_remote_code", False)))
+    tok = getattr(processor, "tokenizer", processor)
+    pad_id = tok.pad_token_id if tok.pad_token_id is not None else tok.eos_token_id
+    t0 = time.time()
+    for start in range(0, len(todo), int(batch_size)):
+        chunk = todo[start : start + int(batch_size)]
+        batch = [prompt_messages(r, variant, family) for r in chunk]
+        inputs = _batch_inputs(processor, batch, family, min_pixels, max_pixels)
+        inputs = inputs.to(net.device)
+        with torch.inference_mode():
+            out = net.generate(**inputs, max_new_tokens=int(max_new_tokens), do_sample=False, num_beams=1,
+                               pad_token_id=pad_id)
+        new = out[:, inputs["input_ids"].shape[1]:]
+        texts = tok.batch_decode(new, skip_special_tokens=True)
+        rows = [{"id": r["id"], "text": t} for r, t in zip(chunk, texts, strict=True)]
+        append_generations(out_path, rows)
+        done.update({row["id"]: row["text"] for row in rows})
+        log.info("generated %d/%d (%.1f s)", start + len(chunk), len(todo), time.time() - t0)
+    return done
+
+
+# ----------------------------------------------------------------------------------------------
+# vLLM backend (optional)
+
+
+def vllm_available() -> bool:
+    try:
+        importlib.import_module("vllm")
+    except ImportError:
+        return False
+    return True
+
+
+def _vllm_messages(messages: Messages) -> Messages:
+    out = []
+    for m in messages:
+        content = []
+        for it in m["content"]:
+            if it.get("type") == "image":
+                content.append({"type": "image_url", "image_url": {"url": "file://" + str(Path(it["image"]).resolve())}})
+            else:
+                content.append(it)
+        out.append({"role": m["role"], "content": content})
+    return out
+
+
+def _vllm_sampling(max_new_tokens: int, structured_schema: dict[str, Any] | None):
+    from vllm import SamplingParams
+
+    kwargs: dict[str, Any] = {"temperature": 0.0, "max_tokens": int(max_new_tokens)}
+    if structured_schema is not None:
+        try:  # vLLM >= 0.11
+            from vllm.sampling_params import StructuredOutputsParams
+
+            kwargs["structured_outputs"] = StructuredOutputsParams(json=structured_schema)
+        except ImportError:  # older vLLM
+            from vllm.sampling_params import GuidedDecodingParams
+
+            kwargs["guided_decoding"] = GuidedDecodingParams(json=structured_schema)
+    return SamplingParams(**kwargs)
+
+
+def generate_vllm(records: Sequence[dict[str, Any]], out_path: str | Path, *, model: str | None, adapter: str | None = None,
+                  variant: str = "full", family: dict[str, Any] | None = None, batch_size: int = 64,
+                  max_new_tokens: int = 1024, structured: bool = False, max_model_len: int = 32768,
+                  gpu_memory_utilization: float = 0.9, tensor_parallel_size: int = 1,
+                  min_pixels: int | None = None, max_pixels: int | None = None) -> dict[str, str]:
+    """Greedy generation with vLLM (``structured=True``: JSON-schema constrained decoding)."""
+    if not vllm_available():
+        raise ImportError("backend=vllm needs vLLM (pip install vllm); use backend=hf otherwise")
+    from vllm import LLM
+
+    from ccot.labels.schema import json_schema
+
+    family = dict(family or {"name": "qwen"})
+    done = read_generations(out_path)
+    todo = [r for r in records if r["id"] not in done]
+    if not todo:
+        return done
+    if model is None:
+        if adapter is None:
+            raise ValueError("backend=vllm needs model= (a merged model, or the base with adapter=)")
+        model = base_model_of_adapter(adapter)
+    n_images = max(len([it for m in prompt_messages(r, variant, family) for it in m["content"] if it.get("type") == "image"])
+                   for r in todo[:1])
+    llm_kwargs: dict[str, Any] = {
+        "model": model, "max_model_len": int(max_model_len), "gpu_memory_utilization": float(gpu_memory_utilization),
+        "tensor_parallel_size": int(tensor_parallel_size), "limit_mm_per_prompt": {"image": max(1, n_images)},
+        "allowed_local_media_path": "/", "seed": 0, "trust_remote_code": bool(family.get("trust_remote_code", False)),
+    }
+    if min_pixels is not None and max_pixels is not None:
+        llm_kwargs["mm_processor_kwargs"] = {"min_pixels": int(min_pixels), "max_pixels": int(max_pixels)}
+    lora_request = None
+    if adapter:
+        from vllm.lora.request import LoRARequest
+
+        llm_kwargs["enable_lora"] = True
+        llm_kwargs["max_lora_rank"] = 64
+        lora_request = LoRARequest("ccot_adapter", 1, str(adapter))
+    llm = LLM(**llm_kwargs)
+    params = _vllm_sampling(max_new_tokens, json_schema(variant) if structured else None)
+    for start in range(0, len(todo), int(batch_size)):
+        chunk = todo[start : start + int(batch_size)]
+        convs = [_vllm_messages(prompt_messages(r, variant, family)) for r in chunk]
+        outs = llm.chat(convs, params, lora_request=lora_request, use_tqdm=False)
+        rows = [{"id": r["id"], "text": o.outputs[0].text} for r, o in zip(chunk, outs, strict=True)]
+        append_generations(out_path, rows)
+        done.update({row["id"]: row["text"] for row in rows})
+    return done

@@ -1,0 +1,259 @@
+"""``ccot viz``: one PNG per sample and an ``index.html`` listing them with their metrics.
+
+Each PNG: a bird's-eye view in the ego frame at t (x forward drawn upwards, y left drawn to the
+left) with a road hint, the ego box, the ego and actor histories of the prompt, every actor's box
+at its first future pose (t + 0.5 s, from ``labels.actors_future``) and its future track, the
+critical object, the expert future, the target, the prediction and the 9 leaf rollouts coloured
+Safe / Unsafe; beside it the three front camera images of the last time step (the record's
+messages). The title holds the predicted and true risk and meta-action. Matplotlib's Agg canvas,
+no pyplot state, a few samples per second.
+"""
+
+from __future__ import annotations
+
+import html
+import logging
+import random
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig
+
+from ccot.eval.io import load_records, read_jsonl
+from ccot.geometry import box_corners
+
+log = logging.getLogger(__name__)
+
+_ACTOR_HISTORY = re.compile(r"Vehicle (-?\d+) \(([^)]*)\): (\[.*?\]\])")
+_EGO_HISTORY = re.compile(r"Ego \(speed now [-0-9.]+ m/s\): (\[.*?\]\])")
+_POINT = re.compile(r"\[(-?[0-9.]+), (-?[0-9.]+)\]|null")
+
+
+def _points(text: str) -> np.ndarray:
+    pts = [[float(m.group(1)), float(m.group(2))] if m.group(1) is not None else [np.nan, np.nan]
+           for m in _POINT.finditer(text)]
+    return np.array(pts, dtype=np.float64).reshape(-1, 2)
+
+
+def prompt_histories(record: dict[str, Any]) -> tuple[np.ndarray | None, dict[int, np.ndarray]]:
+    """Ego and actor history trajectories printed in the record's user text (history only)."""
+    ego, actors = None, {}
+    for m in record.get("messages", []):
+        if m.get("role") != "user":
+            continue
+        for it in m.get("content", []):
+            if it.get("type") != "text":
+                continue
+            text = it.get("text", "")
+            hit = _EGO_HISTORY.search(text)
+            if hit:
+                ego = _points(hit.group(1))
+            for a in _ACTOR_HISTORY.finditer(text):
+                actors[int(a.group(1))] = _points(a.group(3))
+    return ego, actors
+
+
+def front_images_at_t(record: dict[str, Any], n: int = 3) -> list[str]:
+    """Paths of the last ``n`` images of the user turn (front-left, front, front-right at t)."""
+    paths = [it["image"] for m in record.get("messages", []) if m.get("role") == "user"
+             for it in m.get("content", []) if it.get("type") == "image"]
+    return paths[-n:]
+
+
+def _xy(pts) -> tuple[np.ndarray, np.ndarray]:
+    """Ego-frame points -> plot coordinates (horizontal = -y, vertical = x)."""
+    p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    return -p[:, 1], p[:, 0]
+
+
+def _draw_box(ax, x, y, yaw, length, width, **kw) -> None:
+    c = box_corners(x, y, yaw, length, width)
+    c = np.vstack([c, c[:1]])
+    ax.plot(-c[:, 1], c[:, 0], **kw)
+
+
+def _load_thumb(path: str, max_side: int = 320):
+    try:
+        from PIL import Image
+
+        with Image.open(path) as im:
+            im = im.convert("RGB")
+            im.thumbnail((max_side, max_side))
+            return np.asarray(im)
+    except Exception:  # noqa: BLE001 - a missing image is drawn as a placeholder
+        return None
+
+
+def draw_sample(record: dict[str, Any], row: dict[str, Any] | None, out_png: str | Path, *, dpi: int = 80,
+                bev_range_m=(-20.0, 40.0, -30.0, 30.0), show_leaves: bool = True, show_cameras: bool = True) -> Path:
+    """Draw one sample (``row`` = its per_sample.jsonl row, or None for labels only) to ``out_png``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    labels = record.get("labels", {})
+    target = record.get("target", {})
+    fig = Figure(figsize=(13, 5.6) if show_cameras else (6.5, 5.6), dpi=dpi)
+    FigureCanvasAgg(fig)
+    if show_cameras:
+        gs = fig.add_gridspec(3, 2, width_ratios=[1.1, 1.0], wspace=0.05, hspace=0.08)
+        ax = fig.add_subplot(gs[:, 0])
+        cam_axes = [fig.add_subplot(gs[k, 1]) for k in range(3)]
+    else:
+        ax = fig.add_subplot(1, 1, 1)
+        cam_axes = []
+    x_min, x_max, y_min, y_max = bev_range_m
+    # Road hint: the ego's road, and a crossing road for a junction layout.
+    ax.axvspan(-3.75, 3.75, color="0.92", zorder=0)
+    layout = str(target.get("scene_description", {}).get("road_layout", ""))
+    if "junction" in layout:
+        ax.axhspan(12.0, 19.5, xmin=0.0, xmax=1.0 if "four" in layout else 0.5, color="0.92", zorder=0)
+    # Leaves.
+    if show_leaves:
+        for leaf in labels.get("leaves", []):
+            col = "tab:green" if leaf.get("safe") else "tab:red"
+            px, py = _xy([[0.0, 0.0], *leaf.get("waypoints", [])])
+            ax.plot(px, py, color=col, lw=0.8, alpha=0.45, zorder=2)
+    # Histories from the prompt, actors' first future pose and tracks.
+    ego_hist, actor_hist = prompt_histories(record)
+    if ego_hist is not None and len(ego_hist):
+        ax.plot(*_xy(ego_hist), color="0.4", lw=1.5, zorder=3, label="ego history")
+    crit_id = (labels.get("critical_object") or {}).get("id")
+    for a in labels.get("actors_future", []):
+        poses = np.asarray(a.get("poses") or [], dtype=np.float64).reshape(-1, 3)
+        if not len(poses):
+            continue
+        is_crit = crit_id is not None and a.get("id") == crit_id
+        col = "tab:purple" if is_crit else ("tab:orange" if a.get("category") != "pedestrian" else "tab:brown")
+        size = a.get("size_m") or [4.0, 1.8]
+        _draw_box(ax, poses[0, 0], poses[0, 1], poses[0, 2], size[0], size[1], color=col, lw=2.2 if is_crit else 1.2, zorder=4)
+        ax.plot(*_xy(poses[:, :2]), ls=":", marker=".", ms=3, color=col, lw=1, zorder=4)
+        hist = actor_hist.get(int(a["id"])) if a.get("id") is not None else None
+        if hist is not None and len(hist):
+            ax.plot(*_xy(hist), color=col, lw=1, alpha=0.6, zorder=3)
+        tx, ty = _xy(poses[:1, :2])
+        ax.annotate(f"{a.get('id')}{' (critical)' if is_crit else ''}", (tx[0], ty[0]), fontsize=7, color=col,
+                    xytext=(3, 3), textcoords="offset points", zorder=6)
+    ego_l, ego_w = (labels.get("ego_size_m") or [3.99, 1.85])[:2]
+    _draw_box(ax, 0.0, 0.0, 0.0, ego_l, ego_w, color="black", lw=1.8, zorder=5)
+    # Trajectories.
+    exp = labels.get("expert_future")
+    if exp:
+        ax.plot(*_xy([[0.0, 0.0], *exp]), color="black", ls="--", marker="o", ms=3, lw=1.3, zorder=6, label="expert future")
+    tgt = target.get("action_planning", {}).get("trajectory")
+    if tgt:
+        ax.plot(*_xy([[0.0, 0.0], *tgt]), color="tab:green", marker="s", ms=3, lw=1.8, zorder=7, label="target")
+    pred = row.get("trajectory_pred") if row else None
+    if pred:
+        ax.plot(*_xy([[0.0, 0.0], *pred]), color="tab:blue", marker="^", ms=4, lw=1.8, zorder=8, label="prediction")
+        if row and any(row.get("coll_steps") or []):
+            hits = [p for p, c in zip(pred, row["coll_steps"], strict=False) if c]
+            ax.plot(*_xy(hits), "x", color="red", ms=10, mew=2, zorder=9, label="collision")
+    ax.set_xlim(-y_max, -y_min)
+    ax.set_ylim(x_min, x_max)
+    ax.set_aspect("equal")
+    ax.set_xlabel("-y (m, left <-)")
+    ax.set_ylabel("x (m, forward)")
+    ax.legend(loc="lower left", fontsize=7, framealpha=0.8)
+    ax.grid(alpha=0.25)
+    # Cameras.
+    for cax, path in zip(cam_axes, front_images_at_t(record), strict=False):
+        img = _load_thumb(path)
+        if img is None:
+            cax.text(0.5, 0.5, f"missing\n{Path(path).name}", ha="center", va="center", fontsize=8)
+        else:
+            cax.imshow(img)
+        cax.set_title(Path(path).parent.name, fontsize=7, pad=2)
+        cax.axis("off")
+    # Title.
+    meta_t = target.get("action_planning", {}).get("meta_action", {})
+    risk_t = target.get("risk_estimation", {}).get("level")
+    if row:
+        mp = row.get("meta_pred") or [None, None]
+        pred_txt = f"pred risk {row.get('risk_pred', 'N/A')}, meta {mp[0]}-{mp[1]}"
+        l2 = row.get("l2_avg@3s")
+        extra = f" | L2 avg@3s {l2:.2f} m | coll any@3s {'yes' if row.get('coll_any@3s') else 'no'}" + (
+            "" if row["parse"]["json_ok"] else " | UNPARSEABLE")
+    else:
+        pred_txt, extra = "no prediction", ""
+    fig.suptitle(f"{record['id']}\n{pred_txt} | true risk {risk_t}, meta {meta_t.get('short')}-{meta_t.get('long')}"
+                 f" ({labels.get('target_source', '?')} target){extra}", fontsize=9)
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi)
+    return out
+
+
+def _safe_name(sample_id: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "__", sample_id) + ".png"
+
+
+def write_index(entries: list[tuple[dict[str, Any], dict[str, Any] | None, str]], out_dir: str | Path, title: str) -> Path:
+    """``index.html``: one table row per sample with its metrics, linking its PNG."""
+    head = ["#", "id", "subset", "target", "risk pred / true", "meta pred / true", "L2 avg@1s", "L2 avg@3s",
+            "coll any@3s", "parsed", "image"]
+    rows = []
+    for k, (rec, row, png) in enumerate(entries):
+        t_meta = rec.get("target", {}).get("action_planning", {}).get("meta_action", {})
+        t_risk = rec.get("target", {}).get("risk_estimation", {}).get("level")
+        if row:
+            mp = row.get("meta_pred") or ["-", "-"]
+            cells = [row.get("risk_pred") or "N/A", f"{mp[0]}-{mp[1]}",
+                     f"{row.get('l2_avg@1s', float('nan')):.2f}", f"{row.get('l2_avg@3s', float('nan')):.2f}",
+                     "yes" if row.get("coll_any@3s") else "no", "yes" if row["parse"]["json_ok"] else "NO"]
+        else:
+            cells = ["-", "-", "-", "-", "-", "-"]
+        vals = [str(k), rec["id"], "negative" if rec.get("collision_scene") else "positive",
+                str(rec.get("labels", {}).get("target_source")), f"{cells[0]} / {t_risk}",
+                f"{cells[1]} / {t_meta.get('short')}-{t_meta.get('long')}", *cells[2:]]
+        tds = "".join(f"<td>{html.escape(v)}</td>" for v in vals)
+        tds += f'<td><a href="{html.escape(png)}"><img src="{html.escape(png)}" width="240"></a></td>'
+        rows.append(f"<tr>{tds}</tr>")
+    doc = (
+        "<!doctype html><html><head><meta charset='utf-8'><title>" + html.escape(title) + "</title>"
+        "<style>body{font-family:sans-serif;font-size:13px}td,th{border:1px solid #ccc;padding:3px 6px}"
+        "table{border-collapse:collapse}</style></head><body>"
+        f"<h2>{html.escape(title)}</h2><p>L2 'avg' = mean over waypoints &lt;= T; coll 'any' = any waypoint &lt;= T. "
+        "Actors past a recording's end are extrapolated at constant velocity.</p>"
+        "<table><tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr>" + "".join(rows) + "</table></body></html>\n"
+    )
+    path = Path(out_dir) / "index.html"
+    path.write_text(doc, encoding="utf-8")
+    return path
+
+
+def select_samples(records: list[dict[str, Any]], rows: dict[str, dict[str, Any]], limit: int | None, select: str,
+                   seed: int = 0) -> list[dict[str, Any]]:
+    recs = list(records)
+    if select == "random":
+        random.Random(seed).shuffle(recs)
+    elif select == "errors":
+        def badness(r):
+            row = rows.get(r["id"]) or {}
+            return -(2 * float(row.get("coll_any@3s") or 0) + float(not row.get("risk_correct", True))
+                     + float(not (row.get("parse") or {}).get("json_ok", True)))
+        recs.sort(key=badness)
+    elif select != "first":
+        raise ValueError(f"viz select must be first | errors | random, got {select!r}")
+    return recs[: int(limit)] if limit else recs
+
+
+def run(cfg: DictConfig) -> int:
+    """Draw samples (dataset=DIR eval_dir=DIR out_dir=OUT limit=N) and write index.html."""
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    records = load_records(cfg.dataset, cfg.split)
+    rows: dict[str, dict[str, Any]] = {}
+    if cfg.get("eval_dir"):
+        rows = {r["id"]: r for r in read_jsonl(Path(cfg.eval_dir) / "per_sample.jsonl")}
+    chosen = select_samples(records, rows, cfg.get("limit"), str(cfg.get("select", "first")), int(cfg.get("seed", 0)))
+    out_dir = Path(cfg.out_dir)
+    entries = []
+    for rec in chosen:
+        name = _safe_name(rec["id"])
+        draw_sample(rec, rows.get(rec["id"]), out_dir / name, dpi=int(cfg.dpi), bev_range_m=tuple(cfg.bev_range_m),
+                    show_leaves=bool(cfg.show_leaves), show_cameras=bool(cfg.show_cameras))
+        entries.append((rec, rows.get(rec["id"]), name))
+    index = write_index(entries, out_dir, f"ccot viz: {cfg.get('eval_dir') or 'labels only'}")
+    print(f"drew {len(entries)} samples -> {index}")
+    return 0

@@ -1,0 +1,74 @@
+"""Prompt adaptation per model family, and a generation smoke test on the tiny Qwen2.5-VL."""
+
+from __future__ import annotations
+
+import pytest
+
+from ccot.eval.generate import _vllm_messages, adapt_messages, prompt_messages, vllm_available
+from ccot.labels.prompt import image_paths, messages_for_variant
+
+
+def test_qwen_family_keeps_the_prompt(by_name):
+    rec = by_name["pos_follow"]
+    assert prompt_messages(rec, "full", {"name": "qwen"}) == messages_for_variant(rec, "full", with_answer=False)
+
+
+def test_family_adaptations(by_name):
+    rec = by_name["pos_follow"]
+    base = messages_for_variant(rec, "wo_cf", with_answer=False)
+    fam = {"name": "llava", "system_role": False, "max_images": 3, "extra_instruction": "JSON only."}
+    msgs = adapt_messages(base, fam, rec, "wo_cf")
+    assert [m["role"] for m in msgs] == ["user"]
+    assert image_paths(msgs) == image_paths(base)[-3:]  # the most recent three (time t)
+    assert msgs[0]["content"][0]["text"].startswith(base[0]["content"][0]["text"])
+    assert msgs[0]["content"][-1]["text"].endswith("JSON only.")
+    assert image_paths(base) and len(image_paths(base)) == 12  # input untouched
+
+
+def test_vllm_messages_use_file_urls(by_name):
+    msgs = _vllm_messages(messages_for_variant(by_name["pos_follow"], "full", with_answer=False))
+    urls = [it["image_url"]["url"] for m in msgs for it in m["content"] if it["type"] == "image_url"]
+    assert len(urls) == 12 and all(u.startswith("file:///") for u in urls)
+
+
+def test_vllm_backend_is_guarded(tmp_path, by_name):
+    if vllm_available():
+        pytest.skip("vLLM installed: the guard is not exercised")
+    from ccot.eval.generate import generate_vllm
+
+    with pytest.raises(ImportError, match="vLLM"):
+        generate_vllm([by_name["pos_follow"]], tmp_path / "g.jsonl", model="x")
+
+
+@pytest.fixture(scope="module")
+def tiny_model_dir(tmp_path_factory):
+    tiny = pytest.importorskip("ccot.model.tiny", reason="ccot.model.tiny (the trainer's tiny model) not available")
+    return tiny.make_tiny_model(tmp_path_factory.mktemp("tiny") / "model")
+
+
+def test_generation_smoke_on_tiny_model(tiny_model_dir, records, tmp_path, monkeypatch):
+    pytest.importorskip("ccot.model.processing", reason="ccot.model.processing.prompt_inputs not available")
+    from PIL import Image
+
+    from ccot.eval import generate as G
+    from ccot.eval.io import read_generations
+    from ccot.eval.score import score_generations
+
+    recs = records[:2]
+    for rec in recs:  # real image files for the record's paths
+        for m in rec["messages"]:
+            for it in m["content"]:
+                if it.get("type") == "image":
+                    p = tmp_path / "img" / it["image"]
+                    p.parent.mkdir(parents=True, exist_ok=True)
+                    Image.new("RGB", (64, 48), (120, 130, 140)).save(p)
+                    it["image"] = str(p)
+    out = tmp_path / "gen" / "generations.jsonl"
+    gens = G.generate_hf(recs, out, model=str(tiny_model_dir), batch_size=2, max_new_tokens=6, device="cpu", dtype="fp32")
+    assert set(gens) == {r["id"] for r in recs} and all(isinstance(t, str) for t in gens.values())
+    assert read_generations(out) == gens
+    # Resume: nothing left to do, so no model is loaded.
+    monkeypatch.setattr(G, "load_model", lambda *a, **k: pytest.fail("model loaded on resume"))
+    assert G.generate_hf(recs, out, model=str(tiny_model_dir)) == gens
+    _, s = score_generations(recs, gens)
+    assert s["n"] == 2  # a random model's text is scored, not dropped
