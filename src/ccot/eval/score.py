@@ -277,6 +277,9 @@ def summarize(rows: Sequence[dict[str, Any]], cfg: Any = None) -> dict[str, Any]
                 s[f"cf_acc/{key}"] = _mean(r["cf_correct"][key] for r in sub)
         if "tree_consistent" in sub[0]:
             s["tree_consistency"] = _mean(r["tree_consistent"] for r in sub)
+            any_safe = [r for r in sub if r["model_safe_leaves"]]
+            s["no_safe_leaf_rate"] = 1.0 - len(any_safe) / len(sub)  # the model judged every leaf Unsafe (or none parsed)
+            s["tree_consistency_when_any_safe"] = _mean(r["tree_consistent"] for r in any_safe) if any_safe else None
         if "meta_correct" in sub[0]:
             s["meta_action_acc"] = _mean(r["meta_correct"] for r in sub)
         # Trajectory.
@@ -327,7 +330,9 @@ def conventions(cfg: dict[str, Any]) -> dict[str, str]:
         "distance": f"critical-object distance correct within max({cfg['distance']['abs_tol_m']} m, "
                     f"{cfg['distance']['rel_tol'] * 100:g} %) of the truth",
         "risk": "Safe vs Unsafe at the analysis frame, Unsafe positive; recall N/A (null) when a subset has no Unsafe truth",
-        "tree_consistency": "chosen meta-action is one of the leaves the model itself judged Safe",
+        "tree_consistency": "chosen meta-action is one of the leaves the model itself judged Safe (all samples; a sample "
+                            "whose leaves are all Unsafe or unreadable is inconsistent); tree_consistency_when_any_safe: "
+                            "over the samples with at least one leaf judged Safe; no_safe_leaf_rate: the rest",
         "rates": "rates and accuracies are fractions in [0, 1] in JSON, printed as %",
         "subsets": "positive = normal scenes (collision_scene false), negative = accident scenes, mixed = all",
     }
