@@ -1,6 +1,6 @@
 # ccot eval: generate with a model and score, or score an existing generations file.
 #   ccot eval dataset=outputs/dataset adapter=outputs/train/full/adapter out_dir=outputs/eval/full
-#   ccot eval dataset=outputs/dataset model=Qwen/Qwen2.5-VL-7B-Instruct out_dir=outputs/eval/qwen_zeroshot
+#   ccot eval dataset=outputs/dataset model_path=Qwen/Qwen2.5-VL-7B-Instruct out_dir=outputs/eval/qwen_zeroshot
 #   ccot eval dataset=outputs/dataset generations=outputs/eval/full/generations.jsonl   # score only
 defaults:
   - eval/metrics@metrics: default
@@ -13,8 +13,9 @@ limit: null           # score / generate only the first N records
 variant: full         # answer format: full | wo_cot | wo_cf | wo_meta (the prompt and the parser follow it)
 label: null           # free text stored in summary.json (tables use their own labels)
 generations: null     # FILE: score this generations.jsonl, load no model
-model: null           # HF id or path: base (with adapter), merged, or zero-shot model
-adapter: null         # LoRA adapter dir; its base comes from adapter_config.json unless model= is set
+model_path: null      # HF id or local path: base (with adapter), merged, or zero-shot model
+                      # (the key is not "model": model= selects the trainer's config group)
+adapter: null         # LoRA adapter dir; its base comes from adapter_config.json unless model_path= is set
 out_dir: null         # required when generating; default for scoring: the generations file's folder
 backend: hf           # hf | vllm (optional dependency)
 batch_size: 4

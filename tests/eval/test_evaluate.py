@@ -52,6 +52,7 @@ def test_format_summary_marks_na(records):
 
 
 def test_every_eval_config_composes():
+    assert compose("eval", ["dataset=x", "model_path=/m", "adapter=/a"]).model_path == "/m"
     for name, overrides in [("eval", ["dataset=x"]), ("baselines", ["dataset=x", "out_dir=y"]), ("tables", []),
                             ("viz", ["dataset=x", "out_dir=y"])]:
         compose(name, overrides)

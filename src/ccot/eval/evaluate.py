@@ -3,9 +3,9 @@
 Generate and score::
 
     ccot eval dataset=DIR split=val adapter=outputs/train/full/adapter out_dir=OUT
-    ccot eval dataset=DIR model=Qwen/Qwen2.5-VL-7B-Instruct out_dir=OUT          # zero-shot
-    ccot eval dataset=DIR model=llava-hf/llava-1.5-7b-hf eval/family@family=llava out_dir=OUT
-    ccot eval dataset=DIR model=MERGED backend=vllm vllm.structured=true out_dir=OUT
+    ccot eval dataset=DIR model_path=Qwen/Qwen2.5-VL-7B-Instruct out_dir=OUT     # zero-shot
+    ccot eval dataset=DIR model_path=llava-hf/llava-1.5-7b-hf eval/family@family=llava out_dir=OUT
+    ccot eval dataset=DIR model_path=MERGED backend=vllm vllm.structured=true out_dir=OUT
 
 Score only (no model is loaded)::
 
@@ -104,7 +104,7 @@ def score_and_write(records: list[dict[str, Any]], generations: dict[str, str], 
 
 
 def run(cfg: DictConfig) -> int:
-    """Generate with a model (model=, adapter=) and score, or score generations=FILE; see module doc."""
+    """Generate with a model (model_path=, adapter=) and score, or score generations=FILE; see module doc."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if cfg.dataset is None or cfg.dataset == "???":
         raise ValueError("ccot eval: set dataset=DIR (a ccot build output) or a records .jsonl file")
@@ -123,7 +123,7 @@ def run(cfg: DictConfig) -> int:
         out_dir = Path(cfg.out_dir)
         gen_path = out_dir / "generations.jsonl"
         family = to_container(cfg.family)
-        common = dict(model=cfg.get("model"), adapter=cfg.get("adapter"), variant=str(cfg.variant), family=family,
+        common = dict(model=cfg.get("model_path"), adapter=cfg.get("adapter"), variant=str(cfg.variant), family=family,
                       max_new_tokens=int(cfg.max_new_tokens), min_pixels=cfg.get("min_pixels"), max_pixels=cfg.get("max_pixels"))
         if cfg.backend == "hf":
             from ccot.eval.generate import generate_hf
@@ -145,7 +145,7 @@ def run(cfg: DictConfig) -> int:
         "dataset": str(cfg.dataset),
         "split": str(cfg.split),
         "generations": str(gen_path),
-        "model": cfg.get("model"),
+        "model": cfg.get("model_path"),
         "adapter": cfg.get("adapter"),
         "family": cfg.family.get("name") if "family" in cfg else None,
         "backend": cfg.get("backend"),

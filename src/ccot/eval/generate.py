@@ -92,7 +92,7 @@ def base_model_of_adapter(adapter_dir: str | Path) -> str:
         raise FileNotFoundError(f"{cfg_path} not found: adapter= must be a PEFT adapter directory")
     base = json.loads(cfg_path.read_text()).get("base_model_name_or_path")
     if not base:
-        raise ValueError(f"{cfg_path} names no base_model_name_or_path; pass model=BASE explicitly")
+        raise ValueError(f"{cfg_path} names no base_model_name_or_path; pass model_path=BASE explicitly")
     return base
 
 
@@ -104,7 +104,7 @@ def load_model(model: str | None, adapter: str | None = None, dtype: str = "auto
     """
     if model is None:
         if adapter is None:
-            raise ValueError("set model=ID_OR_PATH, adapter=DIR, or generations=FILE (scoring only)")
+            raise ValueError("set model_path=ID_OR_PATH, adapter=DIR, or generations=FILE (scoring only)")
         model = base_model_of_adapter(adapter)
     try:
         from ccot.model.loading import load_for_inference  # the trainer's loader, when present
@@ -257,7 +257,7 @@ def generate_vllm(records: Sequence[dict[str, Any]], out_path: str | Path, *, mo
         return done
     if model is None:
         if adapter is None:
-            raise ValueError("backend=vllm needs model= (a merged model, or the base with adapter=)")
+            raise ValueError("backend=vllm needs model_path= (a merged model, or the base with adapter=)")
         model = base_model_of_adapter(adapter)
     n_images = max(len([it for m in prompt_messages(r, variant, family) for it in m["content"] if it.get("type") == "image"])
                    for r in todo[:1])
