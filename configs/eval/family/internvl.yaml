@@ -6,4 +6,4 @@ max_images: 3
 extra_instruction: "Answer with the JSON object only."
 messages_hook: null
 processor_kwargs: {}
-trust_remote_code: true
+trust_remote_code: false   # the -hf conversions load natively in transformers
