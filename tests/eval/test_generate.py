@@ -72,3 +72,9 @@ def test_generation_smoke_on_tiny_model(tiny_model_dir, records, tmp_path, monke
     assert G.generate_hf(recs, out, model=str(tiny_model_dir)) == gens
     _, s = score_generations(recs, gens)
     assert s["n"] == 2  # a random model's text is scored, not dropped
+    # The generic path (non-Qwen families): the processor's own chat template loads the images.
+    monkeypatch.undo()
+    fam = {"name": "generic", "system_role": False, "max_images": 3}
+    other = G.generate_hf(recs, tmp_path / "generic.jsonl", model=str(tiny_model_dir), family=fam, batch_size=2,
+                          max_new_tokens=4, device="cpu", dtype="fp32", loaded=G.load_model(str(tiny_model_dir), device="cpu"))
+    assert set(other) == set(gens)

@@ -151,8 +151,13 @@ def _batch_inputs(processor, batch: Sequence[Messages], family: dict[str, Any], 
     try:
         fixed = [[{**m, "content": [({"type": "image", "path": it["image"]} if it.get("type") == "image" else it)
                                     for it in m["content"]]} for m in msgs] for msgs in batch]
-        return processor.apply_chat_template(fixed, add_generation_prompt=True, tokenize=True, return_dict=True,
-                                             return_tensors="pt", padding=True, **dict(family.get("processor_kwargs") or {}))
+        pkw = {"padding": True, "padding_side": "left", **dict(family.get("processor_kwargs") or {})}
+        try:  # transformers >= 5 takes the processor's own kwargs in processor_kwargs
+            return processor.apply_chat_template(fixed, add_generation_prompt=True, tokenize=True, return_dict=True,
+                                                 return_tensors="pt", processor_kwargs=pkw)
+        except TypeError:
+            return processor.apply_chat_template(fixed, add_generation_prompt=True, tokenize=True, return_dict=True,
+                                                 return_tensors="pt", **pkw)
     finally:
         if old is not None:
             tok.padding_side = old
