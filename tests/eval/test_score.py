@@ -64,6 +64,7 @@ def test_garbage_is_wrong_in_every_metric_and_stays_in_the_denominator(records):
     assert m["risk_acc"] == 0.5
     assert s["subsets"]["negative"]["risk_recall"] == 0.0  # the only Unsafe window was garbage
     assert m["coll_any@3s"] == 0.5 and m["tree_consistency"] == 0.5
+    assert m["no_safe_leaf_rate"] == 0.5 and m["tree_consistency_when_any_safe"] == 1.0
     bad = next(r for r in rows if r["id"] == neg["id"])
     assert bad["lang_correct"] == 0 and not bad["risk_correct"] and not bad["meta_correct"]
     assert all(not c for c in bad["cf_correct"].values())
