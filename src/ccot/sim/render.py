@@ -71,6 +71,7 @@ class Look:
         asphalt = _mix(_BASE["asphalt"], (45, 48, 55), 0.6) if wet else _BASE["asphalt"]
         ground = [_BASE["grass"], _BASE["pavement"], asphalt, _BASE["white"], _BASE["yellow"]]
         self.scale = light * tint * (0.85 if cloudy else 1.0)
+        self.vehicle_scale = np.maximum(self.scale, 0.5)  # vehicles stay legible at night (lit streets)
         ground_rgb = np.clip(np.array(ground) * self.scale, 0, 255)
         haze = self.sky_horizon
         alpha = np.linspace(0.0, 1.0, FOG_LEVELS)[:, None]
@@ -235,7 +236,7 @@ class AgentRenderer:
         facing = (np.sum(normal * fc, axis=-1) * np.sign(outward)) < 0  # camera at the origin
         facing &= keep[..., None]
         dist = np.linalg.norm(centre, axis=-1)  # (C, N)
-        base = np.stack([self.look.vehicle_colour(int(i)) for i in ids]) * self.look.scale  # (N, 3)
+        base = np.stack([self.look.vehicle_colour(int(i)) for i in ids]) * self.look.vehicle_scale  # (N, 3)
         colours = np.clip(base[:, None, :] * _FACE_SHADE[None, :, None], 0, 255).astype(int).tolist()
         uf, vf = u[:, :, _FACES], v[:, :, _FACES]  # (C, N, 5, 4)
         for c in range(len(CAMERAS)):
