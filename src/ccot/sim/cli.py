@@ -19,6 +19,11 @@ from ccot.sim.config import SimConfig
 
 
 def run(cfg: DictConfig) -> int:
+    """Write num_scenarios DeepAccident-format scenario folders (accident/normal twins) to out_dir.
+
+    num_scenarios counts folders: ceil(N/2) pairs, the last without its normal twin when N is odd.
+    A non-empty out_dir is refused unless overwrite=true. Same seed and config, same bytes.
+    """
     sim_cfg = SimConfig.from_cfg(cfg)
     start = time.perf_counter()
     scenarios = simulate(cfg.out_dir, cfg=sim_cfg, overwrite=bool(cfg.get("overwrite", False)),
