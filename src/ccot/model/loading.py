@@ -1,0 +1,174 @@
+"""Loading Qwen2.5-VL models and processors for training and inference (offline-safe).
+
+- :func:`resolve_model_path`: a ``model`` config group -> a local path or hub id (builds the tiny
+  model on the fly when configured and missing).
+- :func:`load_processor` / :func:`load_model`: the real ``AutoProcessor`` /
+  ``AutoModelForImageTextToText``.
+- :func:`load_for_inference`: base model (+ optional LoRA adapter, merged) and its processor, in
+  eval mode, for the evaluator and the servers.
+- :func:`random_init_model`: a randomly initialised model of a given architecture (benchmarks).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+log = logging.getLogger(__name__)
+
+_DTYPES = {"float32": torch.float32, "fp32": torch.float32, "bfloat16": torch.bfloat16, "bf16": torch.bfloat16,
+           "float16": torch.float16, "fp16": torch.float16}
+
+
+def resolve_dtype(dtype: str | torch.dtype | None, device: str | torch.device | None = None) -> torch.dtype:
+    """``"auto"`` -> bfloat16 on a CUDA device that supports it, else float32; names map to dtypes."""
+    if isinstance(dtype, torch.dtype):
+        return dtype
+    if dtype in (None, "auto"):
+        dev = torch.device(device) if device is not None else None
+        on_cuda = torch.cuda.is_available() and (dev is None or dev.type == "cuda")
+        return torch.bfloat16 if on_cuda and torch.cuda.is_bf16_supported() else torch.float32
+    if dtype not in _DTYPES:
+        raise ValueError(f"unknown dtype {dtype!r}; expected auto or one of {sorted(_DTYPES)}")
+    return _DTYPES[dtype]
+
+
+def resolve_attn_implementation(attn: str | None) -> str | None:
+    """``"auto"`` -> ``flash_attention_2`` when the ``flash_attn`` package and a GPU exist, else ``sdpa``."""
+    if attn != "auto":
+        return attn
+    import importlib.util
+
+    if torch.cuda.is_available() and importlib.util.find_spec("flash_attn") is not None:
+        return "flash_attention_2"
+    return "sdpa"
+
+
+def resolve_model_path(model_cfg: Mapping[str, Any]) -> str:
+    """The local path or hub id of a ``model`` config group.
+
+    With ``build_if_missing: true`` (the ``tiny`` model) a missing ``path`` is built there with
+    :func:`ccot.model.tiny.make_tiny_model`, so ``ccot train`` works on a fresh offline machine.
+
+    Raises:
+        FileNotFoundError: ``path`` looks local (absolute, ``~`` or ``.``) but does not exist.
+    """
+    path = str(model_cfg["path"])
+    local = Path(path).expanduser()
+    if model_cfg.get("build_if_missing"):
+        from ccot.model.tiny import ensure_tiny_model
+
+        return str(ensure_tiny_model(local))
+    if local.exists():
+        return str(local)
+    if path.startswith(("/", "~", ".")):
+        raise FileNotFoundError(f"model path {path} does not exist")
+    return path  # a hub id, e.g. Qwen/Qwen2.5-VL-7B-Instruct (needs the hub cache when offline)
+
+
+def load_processor(path: str, min_pixels: int | None = None, max_pixels: int | None = None):
+    """``AutoProcessor.from_pretrained(path)``; with a budget, the image processor's ``size`` is set to it."""
+    from transformers import AutoProcessor
+
+    processor = AutoProcessor.from_pretrained(path)
+    if min_pixels is not None and max_pixels is not None:
+        size = {"shortest_edge": int(min_pixels), "longest_edge": int(max_pixels)}
+        processor.image_processor.size = size
+        if getattr(processor, "video_processor", None) is not None:
+            processor.video_processor.size = dict(size)
+    return processor
+
+
+def load_model(
+    path: str,
+    dtype: str | torch.dtype | None = "auto",
+    attn_implementation: str | None = None,
+    device_map: Any = None,
+):
+    """``AutoModelForImageTextToText.from_pretrained`` with a resolved dtype and attention kernel."""
+    from transformers import AutoModelForImageTextToText
+
+    kwargs: dict[str, Any] = {"dtype": resolve_dtype(dtype)}
+    attn = resolve_attn_implementation(attn_implementation)
+    if attn is not None:
+        kwargs["attn_implementation"] = attn
+    if device_map is not None:
+        kwargs["device_map"] = device_map
+    return AutoModelForImageTextToText.from_pretrained(path, **kwargs)
+
+
+def random_init_model(config, dtype: torch.dtype = torch.bfloat16, device: str | torch.device = "cpu",
+                      attn_implementation: str | None = "sdpa"):
+    """A randomly initialised ``Qwen2_5_VLForConditionalGeneration`` of ``config`` built on ``device``."""
+    from transformers import Qwen2_5_VLForConditionalGeneration
+
+    if attn_implementation is not None:
+        config._attn_implementation = attn_implementation
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(dtype)
+    try:
+        with torch.device(device):
+            model = Qwen2_5_VLForConditionalGeneration(config)
+    finally:
+        torch.set_default_dtype(old)
+    return model
+
+
+def _base_of_adapter(adapter_dir: Path) -> str:
+    import json
+
+    cfg = json.loads((adapter_dir / "adapter_config.json").read_text())
+    return str(cfg["base_model_name_or_path"])
+
+
+def load_for_inference(
+    model_path_or_id: str | None,
+    adapter_dir: str | Path | None = None,
+    dtype: str | torch.dtype | None = "auto",
+    device: str | torch.device | None = None,
+    attn_implementation: str | None = "auto",
+    merge: bool = True,
+):
+    """A model ready for ``generate`` and its processor.
+
+    Args:
+        model_path_or_id: base model path or hub id; ``None`` takes the base recorded in the
+            adapter's ``adapter_config.json``.
+        adapter_dir: a ``ccot train`` output dir (or any PEFT adapter dir). Its processor is used
+            when it holds one (training saves it), else the base model's.
+        dtype: ``"auto"`` (bf16 on a capable GPU, else fp32), a name, or a ``torch.dtype``.
+        device: where to put the model (default: ``cuda`` when available, else ``cpu``).
+        attn_implementation: ``"auto"`` (flash-attention 2 when installed on a GPU, else sdpa),
+            ``"sdpa"``, ``"eager"``, ``"flash_attention_2"``.
+        merge: merge the LoRA weights into the base (faster generation).
+
+    Returns:
+        tuple: ``(model, processor)``; the model is in eval mode on ``device``. Build batches with
+        :func:`ccot.model.processing.prompt_inputs` (left padding).
+    """
+    device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    adapter = Path(adapter_dir) if adapter_dir is not None else None
+    if model_path_or_id is None:
+        if adapter is None:
+            raise ValueError("give model_path_or_id, adapter_dir, or both")
+        model_path_or_id = _base_of_adapter(adapter)
+    model = load_model(model_path_or_id, dtype=resolve_dtype(dtype, device), attn_implementation=attn_implementation)
+    proc_src = model_path_or_id
+    if adapter is not None:
+        from peft import PeftModel
+
+        model = PeftModel.from_pretrained(model, str(adapter))
+        if merge:
+            model = model.merge_and_unload()
+        has_processor = any((adapter / f).is_file() for f in ("processor_config.json", "preprocessor_config.json"))
+        if has_processor:
+            proc_src = str(adapter)
+    from transformers import AutoProcessor
+
+    processor = AutoProcessor.from_pretrained(proc_src)
+    model.to(device).eval()
+    return model, processor
