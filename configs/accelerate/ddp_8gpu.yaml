@@ -1,0 +1,15 @@
+# Multi-GPU DDP on one node, 8 GPUs, bf16 (per-GPU memory: see docs/training.md).
+#   accelerate launch --config_file configs/accelerate/ddp_8gpu.yaml -m ccot.cli train experiment=ccot_full \
+#     data.dataset=outputs/dataset out_dir=outputs/train/ccot_full
+compute_environment: LOCAL_MACHINE
+distributed_type: MULTI_GPU
+downcast_bf16: 'no'
+gpu_ids: all
+machine_rank: 0
+main_training_function: main
+mixed_precision: bf16
+num_machines: 1
+num_processes: 8
+rdzv_backend: static
+same_network: true
+use_cpu: false

@@ -1,0 +1,7 @@
+# Training data: a `ccot build` output folder (train.jsonl, val.jsonl; docs/records.md).
+dataset: ???                    # required: data.dataset=DIR
+variant: full                   # full | wo_cot | wo_cf | wo_meta (the paper's Table 2 rows)
+min_pixels: ${model.min_pixels} # image budget per image (pixels), the model's default
+max_pixels: ${model.max_pixels}
+max_length: ${model.max_length} # sequence budget (text + image tokens); never truncated
+skip_overlong: false            # false: an over-long sample stops the run, naming it; true: skip and count

@@ -1,0 +1,8 @@
+# Qwen2.5-VL-3B-Instruct: same recipe on a smaller GPU (about half the 7B's memory).
+name: qwen2_5_vl_3b
+path: Qwen/Qwen2.5-VL-3B-Instruct
+build_if_missing: false
+attn_implementation: auto
+min_pixels: 3136
+max_pixels: 112896          # 448*252 -> 144 image tokens per 1600x900 image
+max_length: 4096

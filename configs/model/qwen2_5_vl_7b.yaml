@@ -1,0 +1,11 @@
+# Qwen2.5-VL-7B-Instruct, the paper's model. `path` may be a hub id (needs the hub cache when
+# HF_HUB_OFFLINE=1) or a local folder: model.path=/models/Qwen2.5-VL-7B-Instruct
+name: qwen2_5_vl_7b
+path: Qwen/Qwen2.5-VL-7B-Instruct
+build_if_missing: false
+attn_implementation: auto   # flash_attention_2 when flash-attn is installed on a GPU, else sdpa
+# Image budget (ccot's choice; the paper does not state one): a 1600x900 DeepAccident camera image
+# -> 448x252 px -> 16x9 = 144 image tokens, 1728 for the 12 images of a sample.
+min_pixels: 3136            # 56*56, the processor's default minimum
+max_pixels: 112896          # 448*252
+max_length: 4096            # 1728 image tokens + ~1.5-2.5k text tokens (full variant); see preflight

@@ -1,0 +1,57 @@
+"""``ccot merge``: a LoRA adapter folded into its base model, saved with the processor.
+
+Stage contract: ``adapter`` (a ``ccot train`` out_dir) -> ``out_dir`` with a plain
+``Qwen2_5_VLForConditionalGeneration`` checkpoint (safetensors) and the processor, loadable by
+``AutoModelForImageTextToText`` and inference servers that do not take adapters.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from omegaconf import DictConfig
+
+
+def merge_adapter(adapter: str | Path, out_dir: str | Path, base: str | None = None, dtype: str = "auto",
+                  overwrite: bool = False) -> Path:
+    """Merge ``adapter`` into its base and save model + processor to ``out_dir``.
+
+    Args:
+        adapter: PEFT adapter folder (``adapter_config.json``), e.g. a ``ccot train`` out_dir.
+        out_dir: destination; must be empty or absent unless ``overwrite``.
+        base: base model path or hub id (default: the adapter's ``base_model_name_or_path``).
+        dtype: ``auto`` | ``bfloat16`` | ``float16`` | ``float32``.
+        overwrite: replace a non-empty ``out_dir``.
+
+    Raises:
+        FileNotFoundError: ``adapter`` has no ``adapter_config.json``.
+        FileExistsError: ``out_dir`` is non-empty and ``overwrite`` is false.
+    """
+    from ccot.model.loading import load_for_inference
+
+    adapter = Path(adapter).expanduser()
+    out = Path(out_dir).expanduser()
+    if not (adapter / "adapter_config.json").is_file():
+        raise FileNotFoundError(f"{adapter} holds no LoRA adapter (adapter_config.json); give a `ccot train` out_dir")
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise FileExistsError(f"{out} is not empty; pass overwrite=true to replace it")
+        shutil.rmtree(out)
+    model, processor = load_for_inference(base, adapter_dir=adapter, dtype=dtype, device="cpu",
+                                          attn_implementation=None, merge=True)
+    out.mkdir(parents=True, exist_ok=True)
+    model.save_pretrained(out)
+    processor.save_pretrained(out)
+    return out
+
+
+def run(cfg: DictConfig) -> int:
+    """Merge a LoRA adapter into its base model: ``ccot merge adapter=DIR out_dir=OUT [base=...]``.
+
+    Writes a full model (safetensors) plus the processor to ``out_dir`` for servers without adapter
+    support. The base defaults to the one recorded in the adapter.
+    """
+    out = merge_adapter(cfg.adapter, cfg.out_dir, base=cfg.base, dtype=str(cfg.dtype), overwrite=bool(cfg.overwrite))
+    print(f"merged model written to {out}")
+    return 0

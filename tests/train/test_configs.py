@@ -1,0 +1,83 @@
+"""Every YAML of the trainer's config groups composes (torchtune's test_configs)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from omegaconf import OmegaConf
+
+from ccot.config import compose, config_dir
+
+CONFIGS = config_dir()
+GROUPS = ("model", "lora", "train", "data", "experiment")
+BASE = ["data.dataset=/data/ccot", "out_dir=/tmp/out"]
+
+
+def _names(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONFIGS / group).glob("*.yaml"))
+
+
+def test_groups_are_not_empty():
+    for group in GROUPS:
+        assert _names(group), group
+    assert {"tiny", "qwen2_5_vl_7b", "qwen2_5_vl_3b"} <= set(_names("model"))
+    assert {"ccot_full", "wo_cot", "wo_cf", "wo_meta"} <= set(_names("experiment"))
+
+
+@pytest.mark.parametrize("group,name", [(g, n) for g in GROUPS for n in _names(g)])
+def test_train_composes_with_every_group_option(group, name):
+    cfg = compose("train", [*BASE, f"{group}={name}"])
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    assert resolved["data"]["min_pixels"] <= resolved["data"]["max_pixels"]
+    assert resolved["data"]["variant"] in ("full", "wo_cot", "wo_cf", "wo_meta")
+    assert resolved["lora"]["r"] > 0 and resolved["train"]["lr"] > 0
+
+
+@pytest.mark.parametrize("name,variant", [("ccot_full", "full"), ("wo_cot", "wo_cot"), ("wo_cf", "wo_cf"),
+                                          ("wo_meta", "wo_meta")])
+def test_experiments_only_override(name, variant):
+    text = (CONFIGS / "experiment" / f"{name}.yaml").read_text()
+    assert text.startswith("# @package _global_")
+    cfg = compose("train", [*BASE, f"experiment={name}"])
+    assert cfg.data.variant == variant
+    assert cfg.model.name == "qwen2_5_vl_7b" and cfg.train.epochs == 40 and cfg.lora.r == 8
+    # the tiny model can still be swapped in on the command line
+    assert compose("train", [*BASE, f"experiment={name}", "model=tiny"]).model.name == "tiny"
+
+
+def test_root_defaults():
+    cfg = compose("train", BASE)
+    assert cfg.model.name == "tiny" and cfg.model.build_if_missing
+    assert cfg.lora.dropout == 0.05 and cfg.lora.alpha == 16 and not cfg.lora.train_merger
+    assert cfg.train.optimizer == "adamw_torch" and cfg.train.lr == 1e-4 and cfg.train.lr_scheduler == "cosine"
+    assert cfg.data.skip_overlong is False and cfg.resume is False
+    assert OmegaConf.is_missing(compose("train"), "out_dir")
+    assert compose("train", [*BASE, "lora.dropout=0.0"]).lora.dropout == 0.0
+
+
+@pytest.mark.parametrize("root,overrides", [("merge", ["adapter=/a", "out_dir=/b"]),
+                                            ("make_tiny_model", ["out_dir=/m"])])
+def test_other_roots_compose(root, overrides):
+    cfg = compose(root, overrides)
+    assert OmegaConf.to_container(cfg, resolve=True)["out_dir"]
+
+
+@pytest.mark.parametrize("path", sorted((CONFIGS / "accelerate").glob("*.yaml")), ids=lambda p: p.name)
+def test_accelerate_configs_parse(path: Path):
+    cfg = OmegaConf.to_container(OmegaConf.load(path))
+    assert cfg["distributed_type"] in ("MULTI_GPU", "DEEPSPEED", "FSDP")
+    assert cfg["num_processes"] >= 2 and cfg["mixed_precision"] == "bf16"
+    if cfg["distributed_type"] == "DEEPSPEED":
+        ds_file = CONFIGS.parent / cfg["deepspeed_config"]["deepspeed_config_file"]  # relative to the repo root
+        ds = json.loads(ds_file.read_text())
+        assert ds["zero_optimization"]["stage"] in (2, 3)
+        assert ds["gradient_accumulation_steps"] == ds["train_micro_batch_size_per_gpu"] == "auto"
+    if cfg["distributed_type"] == "FSDP":
+        assert cfg["fsdp_config"]["fsdp_use_orig_params"] is True  # needed with LoRA
+
+
+def test_accelerate_configs_exist():
+    names = {p.stem for p in (CONFIGS / "accelerate").glob("*.yaml")}
+    assert {"ddp_4gpu", "ddp_8gpu", "zero2_4gpu", "zero3_4gpu", "fsdp_4gpu"} <= names

@@ -1,0 +1,80 @@
+"""The preflight: exact lengths, over-long samples rejected (or skipped and counted), out_dir policy."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+from ccot.config import compose
+from ccot.model.processing import ImageLoadError
+from ccot.train.data import OverlongSampleError, preflight, read_records
+from ccot.train.recipe import ConfigError, run, validate
+
+BUDGET = (3136, 6272)
+
+
+@pytest.fixture(scope="module")
+def records(ccot_dataset):
+    return read_records(ccot_dataset / "train.jsonl")
+
+
+def test_lengths_and_distribution(processor, records):
+    report = preflight(records, processor, "wo_cot", *BUDGET, max_length=4096)
+    assert len(report.examples) == 4 and not report.skipped
+    stats = report.stats()
+    assert stats["min"] <= stats["median"] <= stats["p95"] <= stats["max"] < 4096
+    assert "min" in report.summary() and "p95" in report.summary() and "budget data.max_length=4096" in report.summary()
+
+
+def test_overlong_sample_stops_with_id_length_and_budget(processor, records):
+    lengths = preflight(records, processor, "full", *BUDGET, max_length=100_000).lengths
+    budget = sorted(lengths)[1]  # the longest samples exceed it
+    longest = records[lengths.index(max(lengths))]
+    first_over = next(r for r, n in zip(records, lengths, strict=True) if n > budget)
+    with pytest.raises(OverlongSampleError) as err:
+        preflight(records, processor, "full", *BUDGET, max_length=budget)
+    msg = str(err.value)
+    n_first = lengths[records.index(first_over)]
+    assert first_over["id"] in msg and f"{n_first} tokens" in msg and f"max_length is {budget}" in msg
+    assert "never truncated" in msg and "skip_overlong" in msg
+    # skip_overlong: dropped and counted, never truncated
+    report = preflight(records, processor, "full", *BUDGET, max_length=budget, skip_overlong=True)
+    n_over = sum(n > budget for n in lengths)
+    assert len(report.skipped) == n_over and len(report.examples) == 4 - n_over
+    assert longest["id"] in {sid for sid, _ in report.skipped}
+    assert f"skipped {n_over} over-long" in report.summary()
+    assert all(e.n_tokens <= budget for e in report.examples)
+
+
+def test_missing_image_names_the_file(processor, records):
+    broken = json.loads(json.dumps(records[:2]))
+    broken[1]["messages"][1]["content"][5]["image"] = "/nonexistent/Camera_Front_041.jpg"
+    with pytest.raises(ImageLoadError, match="/nonexistent/Camera_Front_041.jpg"):
+        preflight(broken, processor, "wo_cot", *BUDGET, max_length=4096)
+
+
+def test_out_dir_policy(ccot_dataset, tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "something").write_text("x")
+    base = [f"data.dataset={ccot_dataset}", f"out_dir={out}"]
+    with pytest.raises(ConfigError, match="not empty; pass resume=true"):
+        validate(compose("train", base))
+    with pytest.raises(ConfigError, match="does not look like a ccot training run"):
+        validate(compose("train", [*base, "overwrite=true"]))
+    (out / "config.yaml").write_text("seed: 0\n")
+    validate(compose("train", [*base, "overwrite=true"]))  # a previous ccot run may be replaced
+    with pytest.raises(ConfigError, match="data.dataset"):
+        validate(compose("train", [f"out_dir={tmp_path / 'other'}"]))
+    with pytest.raises(ConfigError, match="data.variant"):
+        validate(compose("train", [f"data.dataset={ccot_dataset}", f"out_dir={tmp_path / 'o2'}", "data.variant=cot"]))
+
+
+def test_run_refuses_overlong_before_loading_the_model(ccot_dataset, tiny_model, tmp_path):
+    cfg = compose("train", [f"data.dataset={ccot_dataset}", f"out_dir={tmp_path / 'r'}", f"model.path={tiny_model}",
+                            "train=tiny", "data.max_length=200"])
+    with pytest.raises(OverlongSampleError, match="max_length is 200"):
+        run(cfg)
+    shutil.rmtree(tmp_path / "r")

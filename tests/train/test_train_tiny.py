@@ -1,0 +1,110 @@
+"""End-to-end on CPU: ``ccot train`` overfits 4 records, greedy decoding reproduces them, merge, resume."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from ccot.config import compose
+from ccot.labels.prompt import answer_text, messages_for_variant
+from ccot.labels.schema import VARIANT_MODELS
+from ccot.train.data import read_records
+from ccot.train.recipe import run
+
+VARIANT = "wo_cot"  # a real variant with a short answer (meta-action + 6 waypoints), for speed
+BUDGET = (3136, 6272)
+
+
+def _train(ccot_dataset, tiny_model, out_dir, *overrides):
+    cfg = compose("train", [f"data.dataset={ccot_dataset}", f"out_dir={out_dir}", f"model.path={tiny_model}",
+                            "train=tiny", f"data.variant={VARIANT}", *overrides])
+    assert run(cfg) == 0
+    return [json.loads(line) for line in open(out_dir / "train_log.jsonl")]
+
+
+def _generate(model, processor, records):
+    from ccot.model.processing import prompt_inputs
+
+    inputs = prompt_inputs(processor, [messages_for_variant(r, VARIANT, with_answer=False) for r in records], *BUDGET)
+    with torch.no_grad():
+        out = model.generate(**inputs, max_new_tokens=120, do_sample=False)
+    return processor.batch_decode(out[:, inputs["input_ids"].shape[1]:], skip_special_tokens=True)
+
+
+@pytest.fixture(scope="module")
+def overfit_run(ccot_dataset, tiny_model, tmp_path_factory):
+    out = tmp_path_factory.mktemp("overfit") / "run"
+    log = _train(ccot_dataset, tiny_model, out, "train.max_steps=100", "train.per_device_batch_size=4",
+                 "train.lr=1e-2", "train.lr_scheduler=constant", "lora.dropout=0.0", "train.save_steps=1000")
+    return out, log
+
+
+def test_overfit_then_greedy_decoding_reproduces_targets(overfit_run, ccot_dataset):
+    from ccot.model.loading import load_for_inference
+
+    out, log = overfit_run
+    losses = [row["loss"] for row in log if "loss" in row]
+    assert losses[0] > 1.0 and losses[-1] < 0.1, losses[::10]
+    records = read_records(ccot_dataset / "train.jsonl")
+    model, processor = load_for_inference(None, adapter_dir=out, dtype="float32", device="cpu")
+    texts = _generate(model, processor, records)
+    for rec, text in zip(records, texts, strict=True):
+        assert text == answer_text(rec, VARIANT)
+        VARIANT_MODELS[VARIANT].model_validate_json(text)  # parses as the variant's schema
+
+
+def test_outputs_and_log(overfit_run):
+    out, log = overfit_run
+    for name in ("adapter_model.safetensors", "adapter_config.json", "config.yaml", "preflight.json",
+                 "train_log.jsonl", "tokenizer.json", "chat_template.jinja"):
+        assert (out / name).is_file(), name
+    steps = [row for row in log if "loss" in row]
+    assert [r["step"] for r in steps] == list(range(1, 101))
+    assert {"lr", "samples_per_s", "tokens_per_s"} <= set(steps[-1])
+    assert log[-1]["final"] is True and log[-1]["samples"] == 4
+    adapter = json.loads((out / "adapter_config.json").read_text())
+    assert adapter["r"] == 8 and adapter["lora_dropout"] == 0.0
+    pre = json.loads((out / "preflight.json").read_text())
+    assert pre["kept"] == 4 and pre["variant"] == VARIANT
+
+
+def test_merge_gives_the_same_generations(overfit_run, ccot_dataset, tmp_path):
+    from transformers import AutoModelForImageTextToText, AutoProcessor
+
+    from ccot.cli import main
+
+    out, _ = overfit_run
+    merged = tmp_path / "merged"
+    assert main(["merge", f"adapter={out}", f"out_dir={merged}", "dtype=float32"]) == 0
+    assert (merged / "model.safetensors").is_file() and not (merged / "adapter_config.json").exists()
+    model = AutoModelForImageTextToText.from_pretrained(merged, dtype=torch.float32).eval()
+    processor = AutoProcessor.from_pretrained(merged)
+    records = read_records(ccot_dataset / "train.jsonl")
+    assert _generate(model, processor, records) == [answer_text(r, VARIANT) for r in records]
+
+
+def test_resume_matches_uninterrupted_run(ccot_dataset, tiny_model, tmp_path):
+    # batch 2 over 4 records: 2 steps per epoch, so the resume crosses epoch boundaries; dropout on
+    args = ("train.max_steps=6", "train.save_steps=3", "lora.dropout=0.05")
+    full = _train(ccot_dataset, tiny_model, tmp_path / "full", *args)
+    part = _train(ccot_dataset, tiny_model, tmp_path / "part", *args, "train.debug_stop_after_steps=3")
+    assert (tmp_path / "part" / "checkpoint-3").is_dir() and not (tmp_path / "part" / "adapter_model.safetensors").exists()
+    assert max(r["step"] for r in part if "loss" in r) == 3
+    with pytest.raises(ValueError, match="not empty; pass resume=true"):
+        _train(ccot_dataset, tiny_model, tmp_path / "part", *args)
+    resumed = _train(ccot_dataset, tiny_model, tmp_path / "part", *args, "resume=true")
+    loss_full = {r["step"]: r["loss"] for r in full if "loss" in r}
+    loss_resumed = {r["step"]: r["loss"] for r in resumed if "loss" in r}  # the log continues in place
+    assert sorted(loss_resumed) == list(range(1, 7))
+    for step in range(1, 7):
+        assert loss_resumed[step] == pytest.approx(loss_full[step], rel=1e-4, abs=1e-5), step
+
+    from safetensors.torch import load_file
+
+    a = load_file(tmp_path / "full" / "adapter_model.safetensors")
+    b = load_file(tmp_path / "part" / "adapter_model.safetensors")
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5)
