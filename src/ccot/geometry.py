@@ -98,6 +98,10 @@ def box_corners(x: FloatArray, y: FloatArray, yaw: FloatArray, length: FloatArra
 def boxes_overlap(box_a: FloatArray, box_b: FloatArray) -> npt.NDArray[np.bool_]:
     """Whether oriented rectangles overlap (touching counts), by the separating axis theorem.
 
+    The candidate axes are the two edge directions of each box. On an axis u the boxes are
+    separated when ``|u . d| > r_a + r_b``, with d the centre offset and r the box's projected
+    half-extent (``half_length * |u . heading| + half_width * |u . normal|``).
+
     Args:
         box_a: (..., 5) rows of (x, y, yaw, length, width) in metres / radians.
         box_b: (..., 5) same layout; broadcast against ``box_a``.
@@ -107,24 +111,19 @@ def boxes_overlap(box_a: FloatArray, box_b: FloatArray) -> npt.NDArray[np.bool_]
     """
     a = np.asarray(box_a, dtype=np.float64)
     b = np.asarray(box_b, dtype=np.float64)
-    a, b = np.broadcast_arrays(a, b)
-    ca = box_corners(a[..., 0], a[..., 1], a[..., 2], a[..., 3], a[..., 4])  # (..., 4, 2)
-    cb = box_corners(b[..., 0], b[..., 1], b[..., 2], b[..., 3], b[..., 4])
-    # Candidate separating axes: the two edge normals of each box (its heading and its normal).
-    axes = np.stack(
-        [
-            np.stack([np.cos(a[..., 2]), np.sin(a[..., 2])], axis=-1),
-            np.stack([-np.sin(a[..., 2]), np.cos(a[..., 2])], axis=-1),
-            np.stack([np.cos(b[..., 2]), np.sin(b[..., 2])], axis=-1),
-            np.stack([-np.sin(b[..., 2]), np.cos(b[..., 2])], axis=-1),
-        ],
-        axis=-2,
-    )  # (..., 4 axes, 2)
-    proj_a = np.einsum("...kd,...cd->...kc", axes, ca)  # (..., 4 axes, 4 corners)
-    proj_b = np.einsum("...kd,...cd->...kc", axes, cb)
-    separated = (proj_a.max(-1) < proj_b.min(-1) - OVERLAP_TOLERANCE_M) | (
-        proj_b.max(-1) < proj_a.min(-1) - OVERLAP_TOLERANCE_M
-    )
+    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    ca, sa = np.cos(a[..., 2]), np.sin(a[..., 2])
+    cb, sb = np.cos(b[..., 2]), np.sin(b[..., 2])
+    hla, hwa, hlb, hwb = a[..., 3] / 2, a[..., 4] / 2, b[..., 3] / 2, b[..., 4] / 2
+    c = np.abs(ca * cb + sa * sb)  # |cos(yaw_b - yaw_a)|
+    s = np.abs(ca * sb - sa * cb)  # |sin(yaw_b - yaw_a)|
+    tol = OVERLAP_TOLERANCE_M
     with np.errstate(invalid="ignore"):
+        sep = (
+            (np.abs(ca * dx + sa * dy) > hla + hlb * c + hwb * s + tol)  # box a's heading axis
+            | (np.abs(-sa * dx + ca * dy) > hwa + hlb * s + hwb * c + tol)  # box a's normal axis
+            | (np.abs(cb * dx + sb * dy) > hlb + hla * c + hwa * s + tol)  # box b's heading axis
+            | (np.abs(-sb * dx + cb * dy) > hwb + hla * s + hwa * c + tol)  # box b's normal axis
+        )
         valid = ~(np.isnan(a).any(-1) | np.isnan(b).any(-1))
-    return valid & ~separated.any(-1)
+    return valid & ~sep

@@ -54,24 +54,39 @@ def time_to_collision(
     """
     ego_xy = np.asarray(ego_xy, dtype=np.float64)
     s_count, n_count = actor_xy.shape[0], actor_xy.shape[1]
-    if n_count == 0:
-        return np.full((s_count, 0), np.inf)
+    ttc = np.full((s_count, n_count), np.inf)
+    if n_count == 0 or s_count == 0:
+        return ttc
     times = np.arange(cfg.num_steps + 1) * cfg.dt_s  # (K,)
-    ego_c = ego_xy[:, None, :] + ego_velocity[:, None, :] * times[None, :, None]  # (S, K, 2)
-    act_c = actor_xy[:, :, None, :] + actor_velocity[:, :, None, :] * times[None, None, :, None]  # (S, N, K, 2)
-    dist = np.linalg.norm(act_c - ego_c[:, None], axis=-1)  # (S, N, K)
+    # Overlap only depends on the relative pose, so work in the ego's translating frame.
+    rel_p = actor_xy - ego_xy[:, None, :]  # (S, N, 2)
+    rel_v = actor_velocity - ego_velocity[:, None, :]
     # Bounding circles: boxes farther apart than the sum of their half-diagonals cannot touch.
-    reach = np.hypot(ego_size[0], ego_size[1]) / 2 + np.hypot(actor_size[:, 0], actor_size[:, 1]) / 2
+    reach = np.hypot(ego_size[0], ego_size[1]) / 2 + np.hypot(actor_size[:, 0], actor_size[:, 1]) / 2  # (N,)
+    # Closest approach of the centres over [0, horizon] (straight relative motion): prune pairs.
+    vv = np.einsum("snd,snd->sn", rel_v, rel_v)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tau = np.clip(-np.einsum("snd,snd->sn", rel_p, rel_v) / vv, 0.0, times[-1])
+    tau = np.where(vv > 0, tau, 0.0)
+    closest = np.linalg.norm(rel_p + rel_v * tau[..., None], axis=-1)
     with np.errstate(invalid="ignore"):
-        cand = dist <= reach[None, :, None] + 1e-6
-    hit = np.zeros(cand.shape, dtype=bool)
-    si, ni, ki = np.nonzero(cand)
-    if si.size:
-        ego_box = np.column_stack([ego_c[si, ki], ego_yaw[si], np.full(si.size, ego_size[0]), np.full(si.size, ego_size[1])])
-        act_box = np.column_stack([act_c[si, ni, ki], actor_yaw[si, ni], actor_size[ni, 0], actor_size[ni, 1]])
-        hit[si, ni, ki] = boxes_overlap(ego_box, act_box)
+        si, ni = np.nonzero(closest <= reach[None, :] + 1e-6)
+    if si.size == 0:
+        return ttc
+    centres = rel_p[si, ni, None, :] + rel_v[si, ni, None, :] * times[None, :, None]  # (P, K, 2)
+    dist = np.linalg.norm(centres, axis=-1)
+    pi, ki = np.nonzero(dist <= reach[ni][:, None] + 1e-6)
+    hit = np.zeros(dist.shape, dtype=bool)
+    if pi.size:
+        zeros = np.zeros(pi.size)
+        ego_box = np.column_stack([zeros, zeros, ego_yaw[si[pi]], np.full(pi.size, ego_size[0]),
+                                   np.full(pi.size, ego_size[1])])
+        act_box = np.column_stack([centres[pi, ki], actor_yaw[si[pi], ni[pi]], actor_size[ni[pi], 0],
+                                   actor_size[ni[pi], 1]])
+        hit[pi, ki] = boxes_overlap(ego_box, act_box)
     first = np.argmax(hit, axis=-1)
-    return np.where(hit.any(axis=-1), times[first], np.inf)
+    ttc[si, ni] = np.where(hit.any(axis=-1), times[first], np.inf)
+    return ttc
 
 
 def min_ttc(ttc: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
