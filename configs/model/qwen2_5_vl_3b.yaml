@@ -5,4 +5,4 @@ build_if_missing: false
 attn_implementation: auto
 min_pixels: 3136
 max_pixels: 112896          # 448*252 -> 144 image tokens per 1600x900 image
-max_length: 4096
+max_length: 6144

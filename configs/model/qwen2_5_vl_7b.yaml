@@ -8,4 +8,4 @@ attn_implementation: auto   # flash_attention_2 when flash-attn is installed on 
 # -> 448x252 px -> 16x9 = 144 image tokens, 1728 for the 12 images of a sample.
 min_pixels: 3136            # 56*56, the processor's default minimum
 max_pixels: 112896          # 448*252
-max_length: 4096            # 1728 image tokens + ~1.5-2.5k text tokens (full variant); see preflight
+max_length: 6144            # 1728 image tokens + ~2.1k text tokens (full variant, simulated records); headroom for busier scenes

@@ -30,7 +30,7 @@ def test_lengths_and_distribution(processor, records):
 
 def test_overlong_sample_stops_with_id_length_and_budget(processor, records):
     lengths = preflight(records, processor, "full", *BUDGET, max_length=100_000).lengths
-    budget = sorted(lengths)[1]  # the longest samples exceed it
+    budget = max(lengths) - 1  # the longest sample exceeds it
     longest = records[lengths.index(max(lengths))]
     first_over = next(r for r, n in zip(records, lengths, strict=True) if n > budget)
     with pytest.raises(OverlongSampleError) as err:
@@ -78,3 +78,13 @@ def test_run_refuses_overlong_before_loading_the_model(ccot_dataset, tiny_model,
     with pytest.raises(OverlongSampleError, match="max_length is 200"):
         run(cfg)
     shutil.rmtree(tmp_path / "r")
+
+
+def test_hand_made_fallback_records_have_the_record_format(processor, ccot_dataset, tmp_path):
+    from tests.fixtures.tiny_model import make_dataset
+
+    hand = read_records(make_dataset(tmp_path / "hand", n_train=2, n_val=0) / "train.jsonl")
+    real = read_records(ccot_dataset / "train.jsonl")
+    assert set(hand[0]) == set(real[0])
+    assert [m["role"] for m in hand[0]["messages"]] == [m["role"] for m in real[0]["messages"]]
+    assert len(preflight(hand, processor, "full", *BUDGET, max_length=8192).examples) == 2

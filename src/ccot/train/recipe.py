@@ -220,6 +220,44 @@ def _checkpointing_args(on: bool) -> dict[str, Any]:
     return {prefix: on, f"{prefix}_kwargs": kwargs}
 
 
+def training_arguments(cfg: DictConfig, out_dir: Path, bf16: bool):
+    """The ``TrainingArguments`` of a ccot ``train`` config (creating them sets up the processes)."""
+    from transformers import TrainingArguments
+
+    t = cfg.train
+    tensorboard = importlib.util.find_spec("tensorboard") is not None
+    return TrainingArguments(
+        output_dir=str(out_dir),
+        per_device_train_batch_size=int(t.per_device_batch_size),
+        gradient_accumulation_steps=int(t.grad_accum),
+        num_train_epochs=float(t.epochs),
+        max_steps=int(t.max_steps) if t.max_steps is not None else -1,
+        optim=str(t.optimizer),
+        learning_rate=float(t.lr),
+        weight_decay=float(t.weight_decay),
+        adam_beta1=float(t.adam_betas[0]),
+        adam_beta2=float(t.adam_betas[1]),
+        lr_scheduler_type=str(t.lr_scheduler),
+        warmup_steps=float(t.warmup_ratio),  # a float in [0, 1) is a ratio of the total steps
+        max_grad_norm=float(t.max_grad_norm),
+        bf16=bf16,
+        use_cpu=not torch.cuda.is_available(),
+        **_checkpointing_args(bool(t.gradient_checkpointing)),
+        logging_steps=int(t.logging_steps),
+        save_strategy="steps",
+        save_steps=int(t.save_steps),
+        save_total_limit=t.save_total_limit,
+        seed=int(cfg.seed),
+        data_seed=int(cfg.seed),
+        dataloader_num_workers=int(t.dataloader_num_workers),
+        remove_unused_columns=False,  # the collator's pixel_values / image_grid_thw / mm_token_type_ids
+        label_names=["labels"],
+        report_to=["tensorboard"] if tensorboard else "none",
+        disable_tqdm=True,  # our own bar shows loss and samples/s
+        ddp_find_unused_parameters=False,
+    )
+
+
 # --------------------------------------------------------------------------- the recipe
 
 
@@ -233,7 +271,7 @@ def run(cfg: DictConfig) -> int:
     to ``out_dir`` (see docs/training.md).
     """
     from accelerate import PartialState
-    from transformers import PrinterCallback, TrainingArguments, set_seed
+    from transformers import PrinterCallback, set_seed
 
     from ccot.model.collate import SFTCollator
     from ccot.model.loading import load_model, load_processor, resolve_model_path
@@ -242,7 +280,10 @@ def run(cfg: DictConfig) -> int:
 
     # 1) fail fast: config and out_dir policy, before any model or process-group work
     dataset_dir, out_dir, last_ckpt = validate(cfg)
-    state = PartialState()
+    bf16 = _precision(cfg.train)
+    args = training_arguments(cfg, out_dir, bf16)  # sets up the process group (torchrun / accelerate launch)
+    _ = args.world_size
+    state = PartialState()  # the state the Trainer will use
     is_main = state.is_main_process
     logging.basicConfig(level=logging.INFO if is_main else logging.WARNING, format="%(message)s")
     state.wait_for_everyone()  # every rank has checked out_dir before rank 0 writes into it
@@ -276,7 +317,6 @@ def run(cfg: DictConfig) -> int:
 
     # 4) model + LoRA (vision tower frozen; adapters on the language model only)
     t = cfg.train
-    bf16 = _precision(t)
     model = load_model(model_path, dtype=torch.bfloat16 if bf16 else torch.float32,
                        attn_implementation=cfg.model.get("attn_implementation"))
     model.config.use_cache = False
@@ -285,39 +325,8 @@ def run(cfg: DictConfig) -> int:
         model.print_trainable_parameters()
 
     # 5) trainer
-    tensorboard = importlib.util.find_spec("tensorboard") is not None
-    world = state.num_processes
+    world = args.world_size
     steps_per_epoch = math.ceil(len(train_ds) / (int(t.per_device_batch_size) * world * int(t.grad_accum)))
-    args = TrainingArguments(
-        output_dir=str(out_dir),
-        per_device_train_batch_size=int(t.per_device_batch_size),
-        gradient_accumulation_steps=int(t.grad_accum),
-        num_train_epochs=float(t.epochs),
-        max_steps=int(t.max_steps) if t.max_steps is not None else -1,
-        optim=str(t.optimizer),
-        learning_rate=float(t.lr),
-        weight_decay=float(t.weight_decay),
-        adam_beta1=float(t.adam_betas[0]),
-        adam_beta2=float(t.adam_betas[1]),
-        lr_scheduler_type=str(t.lr_scheduler),
-        warmup_steps=float(t.warmup_ratio),  # a float in [0, 1) is a ratio of the total steps
-        max_grad_norm=float(t.max_grad_norm),
-        bf16=bf16,
-        use_cpu=not torch.cuda.is_available(),
-        **_checkpointing_args(bool(t.gradient_checkpointing)),
-        logging_steps=int(t.logging_steps),
-        save_strategy="steps",
-        save_steps=int(t.save_steps),
-        save_total_limit=t.save_total_limit,
-        seed=int(cfg.seed),
-        data_seed=int(cfg.seed),
-        dataloader_num_workers=int(t.dataloader_num_workers),
-        remove_unused_columns=False,  # the collator's pixel_values / image_grid_thw / mm_token_type_ids
-        label_names=["labels"],
-        report_to=["tensorboard"] if tensorboard else "none",
-        disable_tqdm=True,  # our own bar shows loss and samples/s
-        ddp_find_unused_parameters=False,
-    )
     trainer = _make_trainer_class()(
         model=model,
         args=args,
