@@ -1,15 +1,22 @@
 # ccot demo: the end-to-end run on the embedded default (simulator + tiny random Qwen2.5-VL), CPU.
-#   ccot demo                         # ~the README's `make demo`
-#   ccot demo out_dir=/tmp/demo 'stages.simulate=[num_scenarios=4]'
-# Each stage gets the demo's paths plus the override list under `stages` (Hydra key=value strings).
+#   ccot demo                                    # what `make demo` runs
+#   ccot demo out_dir=/tmp/demo num_scenarios=4 train_max_steps=5 max_new_tokens=64   # a quick smoke run
+# Any stage's own overrides go in `extra.<stage>` as quoted strings:
+#   ccot demo 'extra.build=["labeller.tree.v_max_mps=20"]'
 out_dir: outputs/demo
-overwrite: true        # the demo replaces its own previous outputs
+overwrite: true          # the demo replaces its own previous outputs
 seed: 0
-stages:
-  simulate: [num_scenarios=16, progress=false]
+num_scenarios: 16        # scenario folders to simulate (8 accident/normal twin pairs)
+train_epochs: 8          # tiny model LoRA epochs on the train split (a few minutes on 2 cores)
+train_max_steps: null    # overrides train_epochs when set
+eval_batch_size: 8
+max_new_tokens: 1024     # greedy decoding budget of the tiny model
+viz_limit: 6             # samples drawn per visualised run
+extra:
+  simulate: [progress=false]
   build: [progress=false]
-  train: [train=tiny, train.epochs=8]
-  eval: [batch_size=8, max_new_tokens=1024]
+  train: [train=tiny]
+  eval: []
   baselines: []
   tables: []
-  viz: [limit=6]
+  viz: []

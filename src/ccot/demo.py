@@ -52,12 +52,18 @@ def run(cfg: DictConfig) -> int:
     print(DISCLAIMER)
     t0 = time.perf_counter()
     d = {k: out / k for k in ("sim", "dataset", "train", "eval", "baselines", "tables", "viz", "viz_baseline")}
-    st = cfg.stages
-    _stage("simulate", "simulate", [f"out_dir={d['sim']}", f"seed={cfg.seed}", *st.simulate])
+    st = cfg.extra
+    _stage("simulate", "simulate", [f"out_dir={d['sim']}", f"seed={cfg.seed}", f"num_scenarios={cfg.num_scenarios}",
+                                    *st.simulate])
     _stage("build", "build", [f"data_root={d['sim']}", f"out_dir={d['dataset']}", *st.build])
-    _stage("train", "train", [f"data.dataset={d['dataset']}", f"out_dir={d['train']}", f"seed={cfg.seed}", *st.train])
+    steps = [f"train.epochs={cfg.train_epochs}"]
+    if cfg.train_max_steps is not None:
+        steps.append(f"train.max_steps={cfg.train_max_steps}")
+    _stage("train", "train", [f"data.dataset={d['dataset']}", f"out_dir={d['train']}", f"seed={cfg.seed}", *st.train,
+                              *steps])
     _stage("eval", "eval", [f"dataset={d['dataset']}", f"adapter={d['train']}", f"out_dir={d['eval']}",
-                            "label=tiny random Qwen2.5-VL + LoRA (pipeline check only)", *st.eval])
+                            f"batch_size={cfg.eval_batch_size}", f"max_new_tokens={cfg.max_new_tokens}",
+                            "label='tiny random Qwen2.5-VL with LoRA, pipeline check only'", *st.eval])
     _stage("baselines", "baselines", [f"dataset={d['dataset']}", f"out_dir={d['baselines']}", *st.baselines])
     runs = [
         f"{{dir: {d['baselines'] / 'oracle'}, label: 'Rule-based C-CoT oracle (baseline)', tables: [1, 2], variant: full}}",
@@ -67,9 +73,10 @@ def run(cfg: DictConfig) -> int:
         f"{{dir: {d['eval']}, label: 'Tiny random Qwen2.5-VL (pipeline check)', tables: [1]}}",
     ]
     _stage("tables", "tables", [f"out_dir={d['tables']}", f"runs=[{', '.join(runs)}]", *st.tables])
-    _stage("viz", "viz", [f"dataset={d['dataset']}", f"eval_dir={d['eval']}", f"out_dir={d['viz']}", *st.viz])
+    _stage("viz", "viz", [f"dataset={d['dataset']}", f"eval_dir={d['eval']}", f"out_dir={d['viz']}", f"limit={cfg.viz_limit}", *st.viz])
     _stage("viz", "viz", [f"dataset={d['dataset']}", f"eval_dir={d['baselines'] / 'oracle'}",
-                          f"out_dir={d['viz_baseline']}", *st.viz])
+                          f"out_dir={d['viz_baseline']}", f"limit={cfg.viz_limit}",
+                          *st.viz])
     table1 = d["tables"] / "table1.md"
     print(f"\nccot demo finished in {time.perf_counter() - t0:.0f} s. Outputs under {out}:")
     for key, what in [("sim", "simulated DeepAccident root"), ("dataset", "DeepAccident-CCoT records + manifest.json"),
