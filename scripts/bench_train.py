@@ -19,8 +19,10 @@ On a machine without CUDA, ``--config 7b`` prints the token budget and declines 
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
+import shutil
 import statistics
 import sys
 import tempfile
@@ -33,6 +35,13 @@ for _var in ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE", "HF_DATASETS_OFFLINE"):
 import torch  # noqa: E402
 
 from ccot.config import compose  # noqa: E402
+
+
+def _workdir() -> Path:
+    """A scratch folder removed when the benchmark exits."""
+    path = Path(tempfile.mkdtemp(prefix="ccot_bench_"))
+    atexit.register(shutil.rmtree, path, ignore_errors=True)
+    return path
 
 
 def make_records(workdir: Path, width: int, height: int, num_scenarios: int) -> Path:
@@ -119,7 +128,7 @@ def bench_tiny(args) -> dict:
     from ccot.train.data import SFTDataset, preflight, read_records
 
     cfg = compose("train", ["data.dataset=/x", "out_dir=/y", "train=tiny", f"data.variant={args.variant}"])
-    work = Path(tempfile.mkdtemp(prefix="ccot_bench_"))
+    work = _workdir()
     model_path = str(ensure_tiny_model(args.model_path or work / "tiny"))
     dataset = Path(args.dataset) if args.dataset else make_records(work, 160, 90, args.num_scenarios)
     records = read_records(dataset / "train.jsonl")
@@ -158,7 +167,8 @@ def bench_tiny(args) -> dict:
         "compute_ms_per_step": round(statistics.median(compute_ms), 1),
         "data_share": round(sum(data_ms) / (sum(data_ms) + sum(compute_ms)), 3),
         "samples_per_s": round(samples / total_s, 2), "tokens_per_s": round(tokens / total_s, 1),
-        "records_dir": str(dataset), "_records": records, "_processor": processor,
+        "records": str(args.dataset) if args.dataset else "simulated + built (scratch, removed)",
+        "_records": records, "_processor": processor,
     }
 
 
@@ -284,8 +294,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         from ccot.model.tiny import build_processor, build_tokenizer
 
-        records_dir = Path(args.dataset) if args.dataset else make_records(
-            Path(tempfile.mkdtemp(prefix="ccot_bench_")), 160, 90, args.num_scenarios)
+        records_dir = Path(args.dataset) if args.dataset else make_records(_workdir(), 160, 90, args.num_scenarios)
         from ccot.train.data import read_records
 
         records = read_records(records_dir / "train.jsonl")

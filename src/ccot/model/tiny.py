@@ -336,7 +336,7 @@ def run(cfg: DictConfig) -> int:
     """Build a tiny random Qwen2.5-VL offline: ``ccot make-tiny-model out_dir=DIR [overwrite=true]``.
 
     Writes tokenizer, processor (Qwen2VLImageProcessor + Qwen2VLVideoProcessor, chat template) and a
-    ~0.2 M-parameter model that ``ccot train model=tiny model.path=DIR`` and the evaluator load like
+    ~0.4 M-parameter model that ``ccot train model=tiny model.path=DIR`` and the evaluator load like
     any hub checkpoint.
     """
     out = make_tiny_model(
