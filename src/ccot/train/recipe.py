@@ -69,6 +69,10 @@ def validate(cfg: DictConfig) -> tuple[Path, Path, str | None]:
         raise ConfigError(f"data.dataset={dataset} has no train.jsonl (build one with `ccot build ... out_dir={dataset}`)")
     if cfg.data.variant not in VARIANTS:
         raise ConfigError(f"data.variant={cfg.data.variant!r}; expected one of {list(VARIANTS)}")
+    if not 0.0 <= float(cfg.train.warmup_ratio) < 1.0:
+        raise ConfigError(f"train.warmup_ratio={cfg.train.warmup_ratio} must be in [0, 1) (a fraction of the total steps)")
+    if cfg.train.max_steps is None and float(cfg.train.epochs) <= 0:
+        raise ConfigError(f"train.epochs={cfg.train.epochs} must be positive (or set train.max_steps)")
     if OmegaConf.is_missing(cfg, "out_dir"):
         raise ConfigError("out_dir is required (out_dir=DIR)")
     out_dir = Path(str(cfg.out_dir)).expanduser()
