@@ -1,5 +1,5 @@
 # ccot eval: generate with a model and score, or score an existing generations file.
-#   ccot eval dataset=outputs/dataset adapter=outputs/train/full/adapter out_dir=outputs/eval/full
+#   ccot eval dataset=outputs/dataset adapter=outputs/train/ccot_full out_dir=outputs/eval/full
 #   ccot eval dataset=outputs/dataset model_path=Qwen/Qwen2.5-VL-7B-Instruct out_dir=outputs/eval/qwen_zeroshot
 #   ccot eval dataset=outputs/dataset generations=outputs/eval/full/generations.jsonl   # score only
 defaults:

@@ -27,12 +27,16 @@ def bench(size: int, tmp: Path, seed: int) -> None:
     from ccot.sim.cli import run as simulate
 
     root = tmp / f"sim{size}"
-    simulate(compose("simulate", [f"out_dir={root}", f"num_scenarios={size}", f"seed={seed}", "progress=false"]))
+    simulate(compose("simulate", [f"out_dir={root}", f"num_scenarios={size}", f"seed={seed}", "progress=false",
+                                  "num_workers=2"]))
     cfg = compose("build", [f"data_root={root}", f"out_dir={tmp / f'out{size}'}", "progress=false"])
-    tracemalloc.start()
     t0 = time.perf_counter()
     manifest = build_dataset(cfg, progress=False)
     t_build = time.perf_counter() - t0
+    # Peak memory in a second build: tracemalloc slows allocation, so it stays out of the timing.
+    tracemalloc.start()
+    build_dataset(compose("build", [f"data_root={root}", f"out_dir={tmp / f'mem{size}'}", "progress=false"]),
+                  progress=False)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     windows = manifest["counts"]["total"]["windows"]

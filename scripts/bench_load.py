@@ -33,11 +33,10 @@ def main() -> None:
             root = Path(tmp) / "sim"
             t0 = time.perf_counter()
             simulate(compose("simulate", [f"out_dir={root}", f"num_scenarios={args.scenarios}", f"seed={args.seed}",
-                                          "progress=false"]))
+                                          "progress=false", "num_workers=2"]))
             print(f"simulated {args.scenarios} scenarios in {time.perf_counter() - t0:.1f} s")
         refs = discover_scenarios(root)
         cfg = LoaderConfig()
-        tracemalloc.start()
         t0 = time.perf_counter()
         frames = rows = actors = 0
         for ref in refs:
@@ -46,12 +45,16 @@ def main() -> None:
             rows += int(sc.actors.present.sum()) + sc.num_frames  # object rows + self rows
             actors += len(sc.actors)
         dt = time.perf_counter() - t0
+        # Peak memory in a second pass: tracemalloc slows allocation, so it stays out of the timing.
+        tracemalloc.start()
+        for ref in refs:
+            load_scenario(ref, cfg)
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"loaded {len(refs)} scenarios ({frames} frames, {rows} label rows, {actors} actor tracks) in {dt:.2f} s")
     print(f"  {frames / dt:,.0f} frames/s   {rows / dt:,.0f} label rows/s   {len(refs) / dt:.1f} scenarios/s")
-    print(f"  peak traced Python memory during loading {peak / 2**20:.1f} MiB; process max RSS {rss:.0f} MiB")
+    print(f"  peak traced Python memory while loading (one scenario at a time) {peak / 2**20:.1f} MiB; process max RSS {rss:.0f} MiB")
 
 
 if __name__ == "__main__":

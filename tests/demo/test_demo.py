@@ -7,8 +7,7 @@ import json
 from ccot.cli import main
 
 
-def test_demo_smoke(tmp_path, capsys, monkeypatch):
-    monkeypatch.setenv("CCOT_CACHE_DIR", str(tmp_path / "cache"))
+def test_demo_smoke(tmp_path, capsys):
     out = tmp_path / "demo"
     rc = main(["demo", f"out_dir={out}", "num_scenarios=4", "train_max_steps=2", "max_new_tokens=32", "viz_limit=2"])
     assert rc == 0

@@ -41,9 +41,8 @@ def test_vllm_backend_is_guarded(tmp_path, by_name):
 
 
 @pytest.fixture(scope="module")
-def tiny_model_dir(tmp_path_factory):
-    tiny = pytest.importorskip("ccot.model.tiny", reason="ccot.model.tiny (the trainer's tiny model) not available")
-    return tiny.make_tiny_model(tmp_path_factory.mktemp("tiny") / "model")
+def tiny_model_dir(tiny_model):
+    return tiny_model
 
 
 def test_generation_smoke_on_tiny_model(tiny_model_dir, records, tmp_path, monkeypatch):

@@ -1,0 +1,45 @@
+"""Shared fixtures. Every test runs offline: nothing may be fetched from a model hub."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+for _var in ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE", "HF_DATASETS_OFFLINE"):
+    os.environ.setdefault(_var, "1")
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tmp_path_factory):
+    """Path of the tiny Qwen2.5-VL (tokenizer, processor, random weights), built once per session."""
+    from tests.fixtures.tiny_model import tiny_model_dir
+
+    return tiny_model_dir(tmp_path_factory.getbasetemp())
+
+
+@pytest.fixture(scope="session")
+def ccot_dataset(tmp_path_factory):
+    """A dataset folder with train.jsonl (4 records) and val.jsonl (2), 12 real JPEGs per record."""
+    from tests.fixtures.tiny_model import dataset_dir
+
+    return dataset_dir(tmp_path_factory.getbasetemp())
+
+
+@pytest.fixture(scope="session")
+def processor(tiny_model):
+    from ccot.model.loading import load_processor
+
+    return load_processor(str(tiny_model), 3136, 6272)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_cache_dir(tmp_path_factory):
+    """Keep the trainer's on-the-fly tiny model out of the user's ~/.cache during tests."""
+    old = os.environ.get("CCOT_CACHE_DIR")
+    os.environ["CCOT_CACHE_DIR"] = str(tmp_path_factory.mktemp("ccot_cache"))
+    yield
+    if old is None:
+        os.environ.pop("CCOT_CACHE_DIR", None)
+    else:
+        os.environ["CCOT_CACHE_DIR"] = old
