@@ -7,7 +7,7 @@ out_dir: outputs/demo
 overwrite: true          # the demo replaces its own previous outputs
 seed: 0
 num_scenarios: 16        # scenario folders to simulate (8 accident/normal twin pairs)
-train_epochs: 8          # tiny model LoRA epochs on the train split (a few minutes on 2 cores)
+train_epochs: 24         # tiny model LoRA epochs on the train split (about 3-4 minutes on 2 cores)
 train_max_steps: null    # overrides train_epochs when set
 eval_batch_size: 8
 max_new_tokens: 1024     # greedy decoding budget of the tiny model
