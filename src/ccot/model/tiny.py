@@ -95,13 +95,10 @@ def _corpus(seed: int = 0) -> str:
     """A few KB of text shaped like ccot's prompts and targets, for training the tiny BPE."""
     rng = random.Random(seed)
     parts: list[str] = []
-    try:  # the real prompt templates, when the labels package is importable
-        from ccot.labels.prompt import load_template
+    from ccot.labels.prompt import load_template
 
-        for name in ("system", "user", "task_full", "task_wo_cot", "task_wo_cf", "task_wo_meta"):
-            parts.append(load_template(name))
-    except Exception:  # pragma: no cover - the corpus below is enough on its own
-        pass
+    for name in ("system", "user", "task_full", "task_wo_cot", "task_wo_cf", "task_wo_meta"):
+        parts.append(load_template(name))  # the real prompt templates
     acts = ("acc", "main", "dec")
     positions = ("front", "front-left", "left", "back-left", "back", "back-right", "right", "front-right")
     for _ in range(6):
