@@ -47,10 +47,7 @@ def test_ego_track(loaded):
         assert _yaw_err(sc.ego.yaw, view.ego.yaw).max() < YAW_TOL_RAD
         np.testing.assert_allclose(sc.ego.size, view.ego.size, atol=1e-12)
         err = np.abs(sc.ego.speed - view.ego.speed)
-        assert err[1:-1].max() < SPEED_TOL_MPS, (s.key, view.agent)
-        # one-sided differences at the ends are off by about |a| dt / 2
-        ends = [0, -1]
-        assert np.all(err[ends] < SPEED_TOL_MPS + np.abs(view.ego.accel[ends]) * DT / 2 + 1e-6)
+        assert err.max() < SPEED_TOL_MPS, (s.key, view.agent)  # ends included (second-order one-sided)
         np.testing.assert_allclose(sc.ego.stored_velocity, view.ego.velocity, atol=1e-9)
 
 
@@ -66,10 +63,9 @@ def test_actor_tracks(loaded):
         np.testing.assert_allclose(sc.actors.xyz[p], truth.xyz[p], atol=POS_TOL_M, rtol=0)
         assert _yaw_err(sc.actors.yaw[p], truth.yaw[p]).max() < YAW_TOL_RAD
         speed = np.linalg.norm(sc.actors.velocity, axis=-1)
-        interior = p.copy()
-        interior[:, 0] = interior[:, -1] = False
-        interior[:, 1:-1] &= p[:, :-2] & p[:, 2:]
-        assert np.abs(speed[interior] - truth.speed[interior]).max() < SPEED_TOL_MPS, (s.key, view.agent)
+        # Every sample with a neighbour, track ends included; isolated samples keep the stored value.
+        has_neighbour = p & (np.pad(p[:, 1:], ((0, 0), (0, 1))) | np.pad(p[:, :-1], ((0, 0), (1, 0))))
+        assert np.abs(speed[has_neighbour] - truth.speed[has_neighbour]).max() < SPEED_TOL_MPS, (s.key, view.agent)
         np.testing.assert_array_equal(sc.actors.num_lidar_pts, truth.num_lidar_pts)
         np.testing.assert_array_equal(sc.actors.visible, truth.visible)
 

@@ -390,7 +390,9 @@ def parse_label_files(paths: list[Path]) -> LabelRows:
 
 
 def finite_difference_velocity(xy: np.ndarray, present: np.ndarray, dt: float = DT_S) -> tuple[np.ndarray, np.ndarray]:
-    """Velocities from positions sampled every ``dt``: central differences, one-sided at track ends.
+    """Velocities from positions sampled every ``dt``: central differences inside a track,
+    second-order one-sided differences at its ends (exact under constant acceleration), first-order
+    ones where a track run has only two samples.
 
     Args:
         xy: (..., T, 2) positions; entries where ``present`` is False are ignored.
@@ -400,20 +402,34 @@ def finite_difference_velocity(xy: np.ndarray, present: np.ndarray, dt: float = 
         (velocity (..., T, 2), defined (..., T)): ``defined`` is False for isolated samples
         (no neighbour present), whose velocity is left 0.
     """
-    nxt = present[..., 1:] & present[..., :-1]  # (..., T-1): step t -> t+1 exists
-    step = np.where(nxt[..., None], (xy[..., 1:, :] - xy[..., :-1, :]) / dt, 0.0)
-    fwd = np.zeros_like(xy)
-    bwd = np.zeros_like(xy)
-    has_fwd = np.zeros(present.shape, dtype=bool)
-    has_bwd = np.zeros(present.shape, dtype=bool)
-    fwd[..., :-1, :] = step
-    has_fwd[..., :-1] = nxt
-    bwd[..., 1:, :] = step
-    has_bwd[..., 1:] = nxt
-    both = has_fwd & has_bwd
-    vel = np.where(both[..., None], (fwd + bwd) / 2.0, np.where(has_fwd[..., None], fwd, bwd))
-    defined = has_fwd | has_bwd
-    return np.where(defined[..., None], vel, 0.0), defined
+    xy = np.where(present[..., None], xy, 0.0)
+
+    def shifted(k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(positions, present) at t + k, False beyond the ends."""
+        pos = np.zeros_like(xy)
+        pres = np.zeros(present.shape, dtype=bool)
+        if k > 0:
+            pos[..., :-k, :], pres[..., :-k] = xy[..., k:, :], present[..., k:]
+        elif k < 0:
+            pos[..., -k:, :], pres[..., -k:] = xy[..., :k, :], present[..., :k]
+        return pos, pres
+
+    (p_m2, h_m2), (p_m1, h_m1), (p_p1, h_p1), (p_p2, h_p2) = shifted(-2), shifted(-1), shifted(1), shifted(2)
+    cases = [  # in order of preference: (valid mask, velocity)
+        (h_m1 & h_p1, (p_p1 - p_m1) / (2 * dt)),
+        (h_p1 & h_p2, (-3 * xy + 4 * p_p1 - p_p2) / (2 * dt)),
+        (h_m1 & h_m2, (3 * xy - 4 * p_m1 + p_m2) / (2 * dt)),
+        (h_p1, (p_p1 - xy) / dt),
+        (h_m1, (xy - p_m1) / dt),
+    ]
+    vel = np.zeros_like(xy)
+    done = ~present
+    for valid, v in cases:
+        use = valid & ~done
+        vel = np.where(use[..., None], v, vel)
+        done |= use
+    defined = present & (h_m1 | h_p1)
+    return vel, defined
 
 
 def _build_tracks(
