@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from ccot.config import compose
 from ccot.eval.evaluate import format_summary, run
 from ccot.eval.io import append_generations, read_generations, read_jsonl
@@ -40,6 +42,12 @@ def test_generations_file_resume_and_truncated_last_line(tmp_path):
     with path.open("a") as f:
         f.write('{"id": "b", "te')  # interrupted mid-line
     assert read_generations(path) == {"a": "{}"}
+    append_generations(path, [{"id": "b", "text": "[]"}])  # the resumed run starts a clean line
+    assert read_generations(path) == {"a": "{}", "b": "[]"}
+    with path.open("a") as f:
+        f.write("garbage\n")
+    with pytest.raises(ValueError, match=r"g.jsonl:3: not a JSON object"):
+        read_generations(path)
 
 
 def test_format_summary_marks_na(records):

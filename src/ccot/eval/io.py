@@ -28,27 +28,47 @@ def load_records(dataset: str | Path, split: str = "val", limit: int | None = No
 
 
 def read_generations(path: str | Path) -> dict[str, str]:
-    """``{id: text}`` of a generations JSONL file; a truncated last line (interrupted run) is skipped."""
+    """``{id: text}`` of a generations JSONL file.
+
+    Only an unterminated last line (a run interrupted mid-write) is skipped; any other line that is
+    not a ``{"id", "text"}`` object is an error naming the file and line.
+
+    Raises:
+        ValueError: a malformed complete line.
+    """
     out: dict[str, str] = {}
     p = Path(path)
     if not p.is_file():
         return out
-    for line in p.read_text(encoding="utf-8").splitlines():
+    text = p.read_text(encoding="utf-8")
+    lines = text.split("\n")
+    complete = lines[:-1]  # the piece after the last newline is empty or an interrupted write
+    for lineno, line in enumerate(complete, start=1):
         if not line.strip():
             continue
         try:
             row = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # a line cut short by an interruption
-        if isinstance(row, dict) and "id" in row:
-            out[str(row["id"])] = row.get("text")
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{p}:{lineno}: not a JSON object ({err}); expected {{\"id\": ..., \"text\": ...}}") from None
+        if not isinstance(row, dict) or "id" not in row or "text" not in row:
+            raise ValueError(f"{p}:{lineno}: expected an object with \"id\" and \"text\", got {line[:80]!r}")
+        out[str(row["id"])] = row["text"]
     return out
 
 
 def append_generations(path: str | Path, rows: Iterable[dict[str, Any]]) -> None:
-    """Append ``{"id", "text"}`` rows and flush, so that an interrupted run loses at most a batch."""
+    """Append ``{"id", "text"}`` rows and flush, so that an interrupted run loses at most a batch.
+
+    An unterminated last line left by an interrupted write is cut off first, so the new rows
+    start on a line of their own.
+    """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
+    if p.is_file() and p.stat().st_size:
+        data = p.read_bytes()
+        if not data.endswith(b"\n"):
+            with p.open("r+b") as f:
+                f.truncate(data.rfind(b"\n") + 1)
     with p.open("a", encoding="utf-8") as f:
         for row in rows:
             f.write(json.dumps({"id": row["id"], "text": row["text"]}, ensure_ascii=False) + "\n")

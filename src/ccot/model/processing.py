@@ -14,6 +14,7 @@ is ever truncated and no sample is ever replaced by another: a missing or unread
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -49,24 +50,34 @@ def image_kwargs(min_pixels: int | None, max_pixels: int | None) -> dict[str, An
     return {"size": {"shortest_edge": int(min_pixels), "longest_edge": int(max_pixels)}}
 
 
+@contextlib.contextmanager
+def _open_image(path: str, decode: bool = False):
+    """``PIL.Image.open`` (and, with ``decode``, the pixel data) with errors that name the file."""
+    from PIL import Image
+
+    p = Path(path)
+    if not p.is_file():
+        raise ImageLoadError(f"image not found: {p}")
+    try:
+        im = Image.open(p)
+        if decode:
+            im.load()
+    except Exception as exc:  # PIL raises several types for corrupt files
+        raise ImageLoadError(f"cannot read image {p}: {exc}") from exc
+    with im:
+        yield im
+
+
 def load_images(messages: Messages) -> list:
     """PIL images (RGB) of a message list, in message order.
 
     Raises:
         ImageLoadError: an image path is missing or cannot be decoded; the message names the file.
     """
-    from PIL import Image
-
     images = []
     for path in image_paths(messages):
-        p = Path(path)
-        if not p.is_file():
-            raise ImageLoadError(f"image not found: {p}")
-        try:
-            with Image.open(p) as im:
-                images.append(im.convert("RGB"))
-        except Exception as exc:  # PIL raises several types for corrupt files
-            raise ImageLoadError(f"cannot read image {p}: {exc}") from exc
+        with _open_image(path, decode=True) as im:
+            images.append(im.convert("RGB"))
     return images
 
 
@@ -76,18 +87,10 @@ def image_sizes(messages: Messages) -> list[tuple[int, int]]:
     Raises:
         ImageLoadError: an image path is missing or its header cannot be read.
     """
-    from PIL import Image
-
     sizes = []
     for path in image_paths(messages):
-        p = Path(path)
-        if not p.is_file():
-            raise ImageLoadError(f"image not found: {p}")
-        try:
-            with Image.open(p) as im:
-                w, h = im.size
-        except Exception as exc:
-            raise ImageLoadError(f"cannot read image {p}: {exc}") from exc
+        with _open_image(path) as im:
+            w, h = im.size
         sizes.append((h, w))
     return sizes
 
