@@ -8,8 +8,9 @@ import shutil
 import pytest
 
 from ccot.config import compose
+from ccot.jsonl import read_records
 from ccot.model.processing import ImageLoadError
-from ccot.train.data import OverlongSampleError, preflight, read_records
+from ccot.train.data import OverlongSampleError, preflight
 from ccot.train.recipe import ConfigError, run, validate
 
 BUDGET = (3136, 6272)

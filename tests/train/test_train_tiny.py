@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from ccot.config import compose
+from ccot.jsonl import read_records
 from ccot.labels.prompt import answer_text, messages_for_variant
 from ccot.labels.schema import VARIANT_MODELS
-from ccot.train.data import read_records
 from ccot.train.recipe import run
 
 VARIANT = "wo_cot"  # a real variant with a short answer (meta-action + 6 waypoints), for speed

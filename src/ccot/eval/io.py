@@ -8,6 +8,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from ccot.jsonl import read_records
+
 
 def load_records(dataset: str | Path, split: str = "val", limit: int | None = None) -> list[dict[str, Any]]:
     """Records of ``DIR/<split>.jsonl`` (or of a ``.jsonl`` / ``.json`` file given directly).
@@ -23,7 +25,7 @@ def load_records(dataset: str | Path, split: str = "val", limit: int | None = No
     if path.suffix == ".json":
         recs = json.loads(path.read_text(encoding="utf-8"))
     else:
-        recs = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+        recs = read_records(path)
     return recs[: int(limit)] if limit else recs
 
 

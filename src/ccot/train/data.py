@@ -15,9 +15,7 @@ another one.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -80,28 +78,6 @@ class PreflightReport:
             worst = max(self.skipped, key=lambda x: x[1])
             line += f"; skipped {len(self.skipped)} over-long samples (longest {worst[0]}: {worst[1]} tokens)"
         return line
-
-
-def read_records(path: str | Path) -> list[dict[str, Any]]:
-    """The records of a JSONL file.
-
-    Raises:
-        FileNotFoundError: the file does not exist.
-        ValueError: a line is not valid JSON (file and line number named).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"records file not found: {path} (build it with `ccot build ... out_dir=DIR`)")
-    records = []
-    with open(path, encoding="utf-8") as f:
-        for lineno, line in enumerate(f, 1):
-            if not line.strip():
-                continue
-            try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError as exc:
-                raise ValueError(f"{path}:{lineno}: not valid JSON ({exc})") from exc
-    return records
 
 
 def preflight(

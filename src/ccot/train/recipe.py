@@ -277,10 +277,11 @@ def run(cfg: DictConfig) -> int:
     from accelerate import PartialState
     from transformers import PrinterCallback, set_seed
 
+    from ccot.jsonl import read_records
     from ccot.model.collate import SFTCollator
     from ccot.model.loading import load_model, load_processor, resolve_model_path
     from ccot.model.lora import apply_lora
-    from ccot.train.data import SFTDataset, preflight, read_records
+    from ccot.train.data import SFTDataset, preflight
 
     # 1) fail fast: config and out_dir policy, before any model or process-group work
     dataset_dir, out_dir, last_ckpt = validate(cfg)

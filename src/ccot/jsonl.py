@@ -1,0 +1,29 @@
+"""JSONL reading shared by the stages: every error names the file and the line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+
+def read_records(path: str | Path) -> list[dict[str, Any]]:
+    """The JSON objects of a JSONL file, one per non-empty line.
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ValueError: a line is not valid JSON (file and line number named).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"records file not found: {path} (build it with `ccot build ... out_dir=DIR`)")
+    records = []
+    with open(path, encoding="utf-8") as f:
+        for lineno, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"{path}:{lineno}: not valid JSON ({exc})") from exc
+    return records
