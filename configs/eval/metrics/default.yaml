@@ -16,6 +16,9 @@ collision:
 distance:                    # critical-object distance correct within max(abs_tol_m, rel_tol x truth)
   abs_tol_m: 2.0
   rel_tol: 0.15
+# The labeller's vocabulary (docs/labels.md): weather clear | cloudy | wet | wet and cloudy | light rain | rain |
+# heavy rain; time of day noon | sunset | night; behaviour going straight | turning left | turning right |
+# stopping | stationary.
 # Synonyms of the free-text fields, applied to prediction and truth after normalisation
 # (lower case; '_', '-' and whitespace runs -> one space). Closed vocabularies (positions,
 # Safe/Unsafe, acc/main/dec) have their synonyms in ccot.eval.parse.
@@ -27,6 +30,13 @@ synonyms:
     rainy: rain
     raining: rain
     wet road: wet
+    wet cloudy: wet and cloudy
+    cloudy and wet: wet and cloudy
+    drizzle: light rain
+    soft rain: light rain
+    moderate rain: rain
+    storm: heavy rain
+    hard rain: heavy rain
   time_of_day:
     day: noon
     daytime: noon
@@ -55,3 +65,10 @@ synonyms:
     moving straight: going straight
     driving straight: going straight
     straight: going straight
+    stopped: stationary
+    parked: stationary
+    static: stationary
+    braking: stopping
+    slowing down: stopping
+    left turn: turning left
+    right turn: turning right
