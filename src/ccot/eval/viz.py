@@ -164,7 +164,7 @@ def draw_sample(record: dict[str, Any], row: dict[str, Any] | None, out_png: str
             cax.text(0.5, 0.5, f"missing\n{Path(path).name}", ha="center", va="center", fontsize=8)
         else:
             cax.imshow(img)
-        cax.set_title(Path(path).parent.name, fontsize=7, pad=2)
+        cax.set_title(Path(path).parent.parent.name, fontsize=7, pad=2)  # .../Camera_X/<scenario>/<file>
         cax.axis("off")
     # Title.
     meta_t = target.get("action_planning", {}).get("meta_action", {})
