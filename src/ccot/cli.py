@@ -65,7 +65,8 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
-def _resolve(target: str):
+def resolve_target(target: str):
+    """The function a "module:function" target names (imported on demand)."""
     module_name, func_name = target.split(":")
     return getattr(importlib.import_module(module_name), func_name)
 
@@ -89,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ccot: unknown subcommand {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
     if any(a in ("-h", "--help") for a in rest):
-        doc = (_resolve(sub.target).__doc__ or sub.summary).strip()
+        doc = (resolve_target(sub.target).__doc__ or sub.summary).strip()
         cfg = compose(sub.config, [a for a in rest if a not in ("-h", "--help")])
         print(f"usage: ccot {sub.name} [key=value ...]\n\n{doc}\n\nconfig (configs/{sub.config}.yaml):\n")
         print(OmegaConf.to_yaml(cfg))
@@ -99,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ccot {name}: arguments must be Hydra overrides key=value, got {bad}", file=sys.stderr)
         return 2
     cfg = compose(sub.config, rest)
-    result = _resolve(sub.target)(cfg)
+    result = resolve_target(sub.target)(cfg)
     return int(result) if isinstance(result, int) else 0
 
 

@@ -26,12 +26,12 @@ DISCLAIMER = (
 
 
 def _stage(name: str, config: str, overrides: list[str]) -> None:
-    from ccot.cli import SUBCOMMANDS, _resolve
+    from ccot.cli import SUBCOMMANDS, resolve_target
 
     target = next(s.target for s in SUBCOMMANDS if s.config == config)
     print(f"\n=== ccot {name} {' '.join(overrides)}", flush=True)
     t0 = time.perf_counter()
-    result = _resolve(target)(compose(config, overrides))
+    result = resolve_target(target)(compose(config, overrides))
     if isinstance(result, int) and result != 0 and name != "scan":
         raise RuntimeError(f"ccot demo: stage {name} failed with status {result}")
     print(f"=== {name} done in {time.perf_counter() - t0:.1f} s", flush=True)

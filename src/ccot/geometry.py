@@ -75,13 +75,6 @@ def to_local_frame(
     return local, wrap_angle(np.asarray(yaw, dtype=np.float64) - origin_yaw)
 
 
-def rotate_vectors(vxy: FloatArray, angle: float) -> FloatArray:
-    """Rotate (..., 2) vectors by ``angle`` radians counter-clockwise."""
-    c, s = np.cos(angle), np.sin(angle)
-    v = np.asarray(vxy, dtype=np.float64)
-    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
-
-
 def box_corners(x: FloatArray, y: FloatArray, yaw: FloatArray, length: FloatArray, width: FloatArray) -> FloatArray:
     """Corners of oriented rectangles, counter-clockwise from front-left: shape (..., 4, 2)."""
     x, y, yaw, length, width = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (x, y, yaw, length, width)))

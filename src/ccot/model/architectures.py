@@ -81,8 +81,3 @@ def qwen2_5_vl_config(size: str = "7b"):
         vision_end_token_id=_TOKEN_IDS["vision_end_token_id"],
         tie_word_embeddings=spec["tie_word_embeddings"],
     )
-
-
-def token_ids() -> dict[str, int]:
-    """The Qwen2.5 special token ids used by :func:`qwen2_5_vl_config`."""
-    return dict(_TOKEN_IDS)
