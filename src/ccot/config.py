@@ -1,4 +1,9 @@
-"""Hydra configuration: where ``configs/`` lives and how a subcommand composes its config."""
+"""Hydra configuration: where ``configs/`` lives, how a subcommand composes its config, and how
+a composed config is validated (pydantic) before any work starts.
+
+Config files read the shared facts of :mod:`ccot.constants` through the ``${ccot:NAME}``
+resolver, e.g. ``future_s: ${ccot:HORIZON_S}``, so no number is stated twice.
+"""
 
 from __future__ import annotations
 
@@ -7,11 +12,54 @@ import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from omegaconf import DictConfig, OmegaConf
+from pydantic import BaseModel, ValidationError
+
+from ccot import constants
 
 _ENV_CONFIG_DIR = "CCOT_CONFIG_DIR"
+ModelT = TypeVar("ModelT", bound=BaseModel)
+
+
+def _constant(name: str) -> Any:
+    if not hasattr(constants, name) or name.startswith("_"):
+        raise KeyError(f"${{ccot:{name}}}: no such constant in ccot.constants (have {constants.__all__})")
+    value = getattr(constants, name)
+    return list(value) if isinstance(value, tuple) else value
+
+
+if not OmegaConf.has_resolver("ccot"):
+    OmegaConf.register_new_resolver("ccot", _constant)
+
+
+class ConfigError(ValueError):
+    """A config value that cannot run: the message names the key, what was expected and what was given."""
+
+
+def validate_config(cfg: DictConfig | dict[str, Any], model: type[ModelT], where: str = "") -> ModelT:
+    """Check a (sub)config against a pydantic model before any work; every error names its key.
+
+    Args:
+        cfg: the composed config node (resolved here) or a plain dict.
+        model: a pydantic model of the node (use ``StrictBool`` for switches, so ``overwrite=no``
+            is refused instead of read as true, and ``Field(gt=0)`` style bounds for ranges).
+        where: dotted prefix of the node in the root config, for the messages (e.g. ``"labeller."``).
+
+    Raises:
+        ConfigError: listing every invalid key as ``key=value: expected ...``.
+    """
+    data = to_container(cfg)
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        problems = []
+        for e in err.errors():
+            key = where + ".".join(str(p) for p in e["loc"])
+            given = e.get("input")
+            problems.append(f"{key}={given!r}: {e['msg']}")
+        raise ConfigError("invalid config: " + "; ".join(problems)) from None
 
 
 def config_dir() -> Path:
