@@ -2,7 +2,7 @@
 # Turns DeepAccident scenarios (real or `ccot simulate` output) into DeepAccident-CCoT records.
 defaults:
   - loader: default
-  - labeller: paper
+  - labeller: rollout
   - _self_
 data_root: ???              # DeepAccident root (flat or train/val/test layout)
 out_dir: ???                # where train.jsonl, val.jsonl, manifest.json go
@@ -11,5 +11,6 @@ split:
   mode: random              # random (scene-level 80/20, stratified by accident/normal) | official (split files)
   val_fraction: 0.2
   seed: 0
-overwrite: false            # replace a non-empty out_dir
+overwrite: false            # true: replace what an earlier ccot build wrote in out_dir (nothing else)
+batch_windows: 64           # windows labelled together in one vectorised pass (memory ~ 1 MB per window)
 progress: true

@@ -15,12 +15,14 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from omegaconf import DictConfig, OmegaConf
-from pydantic import BaseModel, ValidationError
+from pydantic import ConfigDict, TypeAdapter, ValidationError
 
 from ccot import constants
 
 _ENV_CONFIG_DIR = "CCOT_CONFIG_DIR"
-ModelT = TypeVar("ModelT", bound=BaseModel)
+ModelT = TypeVar("ModelT")
+# Config dataclasses refuse unknown keys (a typo is an error, not a silently ignored value).
+STRICT_CONFIG = ConfigDict(extra="forbid")
 
 
 def _constant(name: str) -> Any:
@@ -43,8 +45,9 @@ def validate_config(cfg: DictConfig | dict[str, Any], model: type[ModelT], where
 
     Args:
         cfg: the composed config node (resolved here) or a plain dict.
-        model: a pydantic model of the node (use ``StrictBool`` for switches, so ``overwrite=no``
-            is refused instead of read as true, and ``Field(gt=0)`` style bounds for ranges).
+        model: a pydantic model or pydantic dataclass of the node (use ``StrictBool`` for
+            switches, so ``overwrite=no`` is refused instead of read as true, and ``Field(gt=0)``
+            style bounds for ranges).
         where: dotted prefix of the node in the root config, for the messages (e.g. ``"labeller."``).
 
     Raises:
@@ -52,13 +55,16 @@ def validate_config(cfg: DictConfig | dict[str, Any], model: type[ModelT], where
     """
     data = to_container(cfg)
     try:
-        return model.model_validate(data)
+        return TypeAdapter(model).validate_python(data)
     except ValidationError as err:
         problems = []
         for e in err.errors():
-            key = where + ".".join(str(p) for p in e["loc"])
-            given = e.get("input")
-            problems.append(f"{key}={given!r}: {e['msg']}")
+            msg = str(e["msg"]).removeprefix("Value error, ")
+            if e["loc"]:
+                key = where + ".".join(str(p) for p in e["loc"])
+                problems.append(f"{key}={e.get('input')!r}: {msg}")
+            else:  # a check across keys (__post_init__): its message names them
+                problems.append(msg)
         raise ConfigError("invalid config: " + "; ".join(problems)) from None
 
 

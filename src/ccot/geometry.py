@@ -120,3 +120,219 @@ def boxes_overlap(box_a: FloatArray, box_b: FloatArray) -> npt.NDArray[np.bool_]
         )
         valid = ~(np.isnan(a).any(-1) | np.isnan(b).any(-1))
     return valid & ~sep
+
+
+# ----------------------------------------------------------------------------------------------
+# Paths: arc-length parametrised polylines, extended straight beyond both ends
+
+
+def path_arc_lengths(path_xy: FloatArray, min_step_m: float = 0.01) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """Cumulative arc length of a polyline and which points to keep.
+
+    Points closer than ``min_step_m`` to the previous kept one (a stopped vehicle's repeated
+    positions) are dropped, so the kept arc lengths strictly increase.
+
+    Returns:
+        (s (P,) cumulative length of every point, keep (P,) bool mask of the kept points).
+    """
+    seg = np.linalg.norm(np.diff(path_xy, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    keep = np.concatenate([[True], np.diff(np.floor(s / min_step_m)) > 0])
+    return s, keep
+
+
+def follow_path(
+    path_xy: FloatArray, path_yaw: FloatArray, distance: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Positions and yaws at arc lengths ``distance`` along a recorded path, extended straight.
+
+    Args:
+        path_xy: (P, 2) positions [m]; path_yaw: (P,) their yaws [rad].
+        distance: (...) arc lengths from the first point [m]; beyond the last point the path
+            continues along the last yaw (negative distances are clamped to the first point).
+
+    Returns:
+        (xy (..., 2), yaw (...)).
+    """
+    s, keep = path_arc_lengths(path_xy)
+    s, xy, yaw = s[keep], path_xy[keep], np.unwrap(path_yaw[keep])
+    d = np.asarray(distance, dtype=np.float64)
+    out_x = np.interp(d, s, xy[:, 0])
+    out_y = np.interp(d, s, xy[:, 1])
+    out_yaw = np.interp(d, s, yaw)
+    beyond = np.maximum(d - s[-1], 0.0)
+    out_x = out_x + beyond * np.cos(yaw[-1])
+    out_y = out_y + beyond * np.sin(yaw[-1])
+    return np.stack([out_x, out_y], axis=-1), out_yaw
+
+
+def project_onto_path(points_xy: FloatArray, path_xy: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Nearest point of a polyline, extended straight beyond its last point, for each point.
+
+    Args:
+        points_xy: (..., 2) positions [m].
+        path_xy: (P, 2) polyline, P >= 2 after dropping repeated points (else the single point
+            with heading +x is used).
+
+    Returns:
+        (s, lateral, tangent_yaw), each (...): arc length of the projection from the first path
+        point [m] (beyond the last point the final segment is extended), signed offset to the left
+        of the path [m], and the path's heading there [rad].
+    """
+    s_all, keep = path_arc_lengths(path_xy)
+    pts = np.asarray(path_xy, dtype=np.float64)[keep]
+    s_k = s_all[keep]
+    q = np.asarray(points_xy, dtype=np.float64)
+    flat = q.reshape(-1, 2)
+    if pts.shape[0] < 2:
+        d = flat - pts[0]
+        return d[:, 0].reshape(q.shape[:-1]), d[:, 1].reshape(q.shape[:-1]), np.zeros(q.shape[:-1])
+    a, b = pts[:-1], pts[1:]  # (S, 2) segments
+    ab = b - a
+    length = np.linalg.norm(ab, axis=1)
+    u = ab / length[:, None]
+    rel = flat[:, None, :] - a[None]  # (M, S, 2)
+    along = np.einsum("msd,sd->ms", rel, u)
+    # Clamp to each segment, except the last one, which extends beyond the path's end.
+    upper = np.where(np.arange(len(length)) == len(length) - 1, np.inf, length)
+    along_c = np.clip(along, 0.0, upper[None, :])
+    foot = a[None] + along_c[..., None] * u[None]
+    dist = np.linalg.norm(flat[:, None, :] - foot, axis=-1)
+    best = np.argmin(dist, axis=1)
+    m = np.arange(flat.shape[0])
+    ub = u[best]
+    rb = rel[m, best]
+    s = s_k[best] + along_c[m, best]
+    lateral = ub[:, 0] * rb[:, 1] - ub[:, 1] * rb[:, 0]
+    yaw = np.arctan2(ub[:, 1], ub[:, 0])
+    shape = q.shape[:-1]
+    return s.reshape(shape), lateral.reshape(shape), yaw.reshape(shape)
+
+
+def grow_boxes(boxes: FloatArray, margin_m: float) -> FloatArray:
+    """(..., 5) boxes (x, y, yaw, l, w) grown by ``margin_m`` on every side (l and w + 2 margin)."""
+    out = np.array(boxes, dtype=np.float64, copy=True)
+    out[..., 3:5] += 2.0 * margin_m
+    return out
+
+
+def first_contact_step(ego_boxes: FloatArray, actor_boxes: FloatArray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """First step at which an ego box overlaps any actor box, for many rollouts at once.
+
+    Args:
+        ego_boxes: (R, K, 5) one box per rollout and step (already grown by any margin).
+        actor_boxes: (R, N, K, 5) or (N, K, 5) actor boxes at the same steps (NaN where absent;
+            shared by every rollout when 3-D).
+
+    Returns:
+        (step (R,), actor (R,)): index of the first step in contact and of the actor touched
+        there (the lowest index when several), both -1 for a rollout that touches nothing.
+    """
+    ego = np.asarray(ego_boxes, dtype=np.float64)
+    act = np.asarray(actor_boxes, dtype=np.float64)
+    r, k = ego.shape[:2]
+    if act.ndim == 3:
+        act = np.broadcast_to(act[None], (r, *act.shape))
+    n = act.shape[1]
+    none = np.full(r, -1, dtype=np.int64)
+    if n == 0:
+        return none, none.copy()
+    # Bounding circles first: only (rollout, actor, step) triples whose circles meet get the SAT.
+    reach_e = np.hypot(ego[..., 3], ego[..., 4]) / 2  # (R, K)
+    reach_a = np.hypot(act[..., 3], act[..., 4]) / 2  # (R, N, K)
+    dx = act[..., 0] - ego[:, None, :, 0]
+    dy = act[..., 1] - ego[:, None, :, 1]
+    with np.errstate(invalid="ignore"):
+        near = dx * dx + dy * dy <= (reach_e[:, None, :] + reach_a + 1e-6) ** 2  # NaN -> False
+    ri, ni, ki = np.nonzero(near)
+    hit = np.zeros((r, n, k), dtype=bool)
+    if ri.size:
+        hit[ri, ni, ki] = boxes_overlap(ego[ri, ki], act[ri, ni, ki])
+    any_step = hit.any(axis=1)  # (R, K)
+    touched = any_step.any(axis=1)
+    step = np.where(touched, np.argmax(any_step, axis=1), -1)
+    actor = np.where(touched, np.argmax(hit[np.arange(r), :, np.maximum(step, 0)], axis=1), -1)
+    return step.astype(np.int64), actor.astype(np.int64)
+
+
+def follow_paths(paths_xy: FloatArray, paths_yaw: FloatArray, distance: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Batched :func:`follow_path`: P paths of M points each, queried at (P, ...) arc lengths.
+
+    Repeated points (zero-length segments) are stepped over; beyond a path's last point it
+    continues straight along its last yaw; negative distances are clamped to the first point.
+
+    Returns:
+        (xy (P, ..., 2), yaw (P, ...)).
+    """
+    p_count, m = paths_yaw.shape
+    d = np.asarray(distance, dtype=np.float64)
+    q = d.reshape(p_count, -1)  # (P, Q)
+    seg = np.hypot(*np.moveaxis(np.diff(paths_xy, axis=1), -1, 0))  # (P, M-1)
+    cum = np.concatenate([np.zeros((p_count, 1)), np.cumsum(seg, axis=1)], axis=1)  # (P, M)
+    yaw = np.unwrap(paths_yaw, axis=1)
+    idx = np.clip((cum[:, None, :] <= q[..., None]).sum(axis=-1) - 1, 0, m - 2)  # (P, Q) segment index
+    rows = np.arange(p_count)[:, None]
+    c0, length = cum[rows, idx], seg[rows, idx]
+    frac = np.clip(np.where(length > 0, (q - c0) / np.where(length > 0, length, 1.0), 0.0), 0.0, 1.0)
+    x0, x1 = paths_xy[rows, idx], paths_xy[rows, idx + 1]
+    xy = x0 + frac[..., None] * (x1 - x0)
+    out_yaw = yaw[rows, idx] + frac * (yaw[rows, idx + 1] - yaw[rows, idx])
+    beyond = np.maximum(q - cum[:, -1:], 0.0)
+    last_yaw = yaw[:, -1:]
+    xy = xy + beyond[..., None] * np.stack([np.cos(last_yaw), np.sin(last_yaw)], axis=-1)
+    out_yaw = np.where(beyond > 0, last_yaw, out_yaw)
+    return xy.reshape(*d.shape, 2), out_yaw.reshape(d.shape)
+
+
+def project_onto_paths(points_xy: FloatArray, paths_xy: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Batched :func:`project_onto_path`: (P, Q, 2) points onto P polylines of M points each.
+
+    For paths sampled at a steady rate (vehicle tracks at 10 Hz), the nearest segment touches the
+    nearest vertex, so only the real segments on either side of the nearest vertex are tried (a
+    stopped vehicle's repeated points form no segment and are stepped over). The last real segment
+    of a path extends beyond its end. A path with no real segment projects to NaN.
+
+    Returns:
+        (s, lateral, tangent_yaw), each (P, Q): arc length of the projection from the path's first
+        point [m], signed offset to the left of the path [m], the path's heading there [rad].
+    """
+    paths = np.asarray(paths_xy, dtype=np.float64)
+    pts = np.asarray(points_xy, dtype=np.float64)
+    p_count, m = paths.shape[:2]
+    s_count = m - 1
+    ab = paths[:, 1:] - paths[:, :-1]  # (P, S, 2)
+    length = np.hypot(ab[..., 0], ab[..., 1])
+    ok = length > 1e-6
+    u = ab / np.where(ok, length, 1.0)[..., None]
+    start = np.cumsum(np.where(ok, length, 0.0), axis=1) - np.where(ok, length, 0.0)  # arc length at each segment start
+    seg_idx = np.arange(s_count)
+    # For each vertex i: the last real segment ending at or before it, the first starting at or after it.
+    prev_real = np.maximum.accumulate(np.where(ok, seg_idx, -1), axis=1)  # (P, S): last real segment <= j
+    prev_at = np.concatenate([np.full((p_count, 1), -1), prev_real], axis=1)  # vertex i -> last real segment <= i-1
+    next_real = np.minimum.accumulate(np.where(ok, seg_idx, s_count)[:, ::-1], axis=1)[:, ::-1]
+    next_at = np.concatenate([next_real, np.full((p_count, 1), s_count)], axis=1)  # vertex i -> first real >= i
+    last_real = prev_real[:, -1]  # (P,) the segment that extends beyond the end (-1: none)
+    dx = pts[:, :, None, 0] - paths[:, None, :, 0]
+    dy = pts[:, :, None, 1] - paths[:, None, :, 1]
+    nearest = np.argmin(dx * dx + dy * dy, axis=2)  # (P, Q) nearest vertex
+    rows = np.arange(p_count)[:, None]
+    best_d = np.full(nearest.shape, np.inf)
+    best_s = np.full(nearest.shape, np.nan)
+    best_lat = np.full(nearest.shape, np.nan)
+    best_yaw = np.full(nearest.shape, np.nan)
+    for cand in (prev_at[rows, nearest], next_at[rows, nearest]):
+        valid = (cand >= 0) & (cand < s_count)
+        j = np.clip(cand, 0, s_count - 1)
+        uj = u[rows, j]  # (P, Q, 2)
+        rel = pts - paths[rows, j]
+        along = rel[..., 0] * uj[..., 0] + rel[..., 1] * uj[..., 1]
+        upper = np.where(j == last_real[:, None], np.inf, length[rows, j])
+        along_c = np.clip(along, 0.0, upper)
+        fx, fy = rel[..., 0] - along_c * uj[..., 0], rel[..., 1] - along_c * uj[..., 1]
+        d = np.where(valid, fx * fx + fy * fy, np.inf)
+        better = d < best_d
+        best_d = np.where(better, d, best_d)
+        best_s = np.where(better, start[rows, j] + along_c, best_s)
+        best_lat = np.where(better, uj[..., 0] * rel[..., 1] - uj[..., 1] * rel[..., 0], best_lat)
+        best_yaw = np.where(better, np.arctan2(uj[..., 1], uj[..., 0]), best_yaw)
+    return best_s, best_lat, best_yaw

@@ -1,10 +1,27 @@
-"""JSONL reading shared by the stages: every error names the file and the line."""
+"""JSONL reading and writing shared by the stages: every error names the file and the line.
+
+Records are written with orjson (:func:`dumps_line`): compact, deterministic, numpy arrays as
+nested lists, NaN as ``null``; the labeller keeps its rollout blocks as numpy arrays for that.
+"""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 from typing import Any
+
+import orjson
+
+_ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_APPEND_NEWLINE
+
+
+def dumps_line(obj: Any) -> bytes:
+    """One JSONL line (UTF-8 bytes with the trailing newline): numpy arrays as lists, NaN/inf as null.
+
+    Raises:
+        TypeError: a value JSON cannot hold (orjson names its type).
+    """
+    return orjson.dumps(obj, option=_ORJSON_OPTIONS)
 
 
 def read_records(path: str | Path) -> list[dict[str, Any]]:

@@ -68,3 +68,12 @@ def make_scenario(
 def straight(start_xy, velocity_xy, t_count: int, dt: float = 0.1) -> np.ndarray:
     """(T, 2) positions moving at constant velocity."""
     return np.asarray(start_xy, float) + np.arange(t_count)[:, None] * dt * np.asarray(velocity_xy, float)
+
+
+def labeller_config(name: str = "rollout", *overrides: str):
+    """The :class:`LabellerConfig` of ``configs/labeller/<name>.yaml`` (with ``labeller.*`` overrides)."""
+    from ccot.config import compose
+    from ccot.labels.labeller import LabellerConfig
+
+    cfg = compose("build", ["data_root=x", "out_dir=y", f"labeller={name}", *overrides])
+    return LabellerConfig.from_cfg(cfg.labeller)

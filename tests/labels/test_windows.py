@@ -12,7 +12,7 @@ from ccot.labels.labeller import LabellerConfig, label_window, relative_position
 from ccot.labels.prompt import build_messages, messages_for_variant
 from ccot.labels.schema import CCoTTarget, target_for_variant, target_to_json
 from ccot.labels.windows import WindowConfig, analysis_frames, future_states, history_of, window_input
-from tests.labels.synth import make_scenario, straight
+from tests.labels.synth import labeller_config, make_scenario, straight
 
 
 def _scene(t_count=80, accident=False):
@@ -85,12 +85,17 @@ def test_prompt_content_images_and_radius():
 
 def test_target_schema_variants_and_following_scene():
     sc = _scene(80)
-    target, labels = label_window(sc, 35, LabellerConfig())
+    target, labels = label_window(sc, 35, labeller_config("cv_ttc"))
     CCoTTarget.model_validate(target)
     # The leader 30 m ahead at the same speed: TTC infinite, Safe; the nearest is the side car.
     assert target["risk_estimation"] == {"level": "Safe", "min_ttc_s": None}
     assert labels["critical_object"]["reason"] == "nearest"
     assert target["critical_objects"][0]["id"] == 12 and target["critical_objects"][0]["position"] == "front"
+    # The default labeller: without a finite TTC the leader in the ego's own lane is critical, not
+    # the nearer car in the next lane (3.5 m to the side, outside the 2 m corridor).
+    rollout_target, rollout_labels = label_window(sc, 35, LabellerConfig())
+    assert rollout_labels["critical_object"] == {"id": 11, "reason": "corridor_ahead"}
+    assert rollout_target["critical_objects"][0]["behavior"] == "going straight"
     assert target["scene_description"] == {"weather": "clear", "time_of_day": "noon", "road_layout": "four-way junction"}
     record = {"messages": build_messages(window_input(history_of(sc, 35), WindowConfig()),
                                          labels["prompt_params"], "full", target),

@@ -12,36 +12,38 @@ import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
+from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from ccot import __version__
-from ccot.config import config_hash, to_container
+from ccot.config import ConfigError, config_hash, to_container, validate_config
 from ccot.data.deepaccident import LoaderConfig, discover_scenarios
 from ccot.data.scan import ScanReport, iter_scenarios
-from ccot.data.types import ScenarioRef
-from ccot.labels.labeller import LabellerConfig, label_window
+from ccot.data.types import Scenario, ScenarioRef
+from ccot.jsonl import dumps_line
+from ccot.labels.inputs import WindowInput
+from ccot.labels.labeller import TARGET_SOURCES, LabellerConfig, label_windows
 from ccot.labels.prompt import build_messages
-from ccot.labels.schema import LEAF_ORDER, CCoTTarget
+from ccot.labels.schema import LEAF_ORDER
 from ccot.labels.windows import analysis_frames, history_of, window_input
+from ccot.outputs import stage_output
 
 
-@dataclass(frozen=True)
-class SplitConfig:
-    mode: str = "random"  # random: scene-level, stratified, seeded | official: the dataset's split files
-    val_fraction: float = 0.2  # random mode: share of scenario groups in val
+class SplitConfig(BaseModel):
+    """``split``: how scenarios are assigned to train / val (/ test)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    mode: Literal["random", "official"] = "random"  # random: scene-level, stratified, seeded | official: split files
+    val_fraction: float = Field(0.2, gt=0.0, lt=1.0)  # random mode: share of scenario groups in val
     seed: int = 0
 
     @classmethod
     def from_cfg(cls, cfg) -> SplitConfig:
-        sc = cls(mode=str(cfg.mode), val_fraction=float(cfg.val_fraction), seed=int(cfg.seed))
-        if sc.mode not in ("random", "official"):
-            raise ValueError(f"split.mode={sc.mode!r}; expected 'random' or 'official'")
-        if not 0.0 < sc.val_fraction < 1.0:
-            raise ValueError(f"split.val_fraction={sc.val_fraction}; expected a fraction in (0, 1)")
-        return sc
+        return validate_config(cfg, cls, "split.")
 
 
 def assign_splits(refs: list[ScenarioRef], cfg: SplitConfig) -> dict[str, str]:
@@ -78,54 +80,125 @@ def assign_splits(refs: list[ScenarioRef], cfg: SplitConfig) -> dict[str, str]:
     return out
 
 
+TIME_TO_IMPACT_BUCKETS_S = (0.5, 1.5, 2.5)  # where the accident windows sit (accident_lead_s + k * stride_s)
+
+
 @dataclass
 class BuildCounts:
+    """What ``ccot build`` counts while it writes (the manifest's ``counts``)."""
+
     windows: Counter = field(default_factory=Counter)  # per split
     collision_windows: Counter = field(default_factory=Counter)
     unsafe_windows: Counter = field(default_factory=Counter)
     intervened_windows: Counter = field(default_factory=Counter)  # target from a leaf, not the expert
+    target_sources: dict[str, Counter] = field(default_factory=lambda: {s: Counter() for s in TARGET_SOURCES})
     leaf_outcomes: dict[str, Counter] = field(default_factory=lambda: {f"{s}-{lo}": Counter() for s, lo in LEAF_ORDER})
     meta_actions: Counter = field(default_factory=Counter)
     skipped_windows: Counter = field(default_factory=Counter)
+    robust: Counter = field(default_factory=Counter)  # label robustness, see robustness()
+    impact: dict[str, Counter] = field(default_factory=dict)  # time to impact -> windows / with a Safe leaf
+    critical_reasons: Counter = field(default_factory=Counter)
 
     def add(self, split: str, record: dict[str, Any]) -> None:
-        t = record["target"]
+        t, labels = record["target"], record["labels"]
         self.windows[split] += 1
-        self.collision_windows[split] += int(record["collision_scene"])
+        accident = bool(record["collision_scene"])
+        self.collision_windows[split] += int(accident)
         self.unsafe_windows[split] += int(t["risk_estimation"]["level"] == "Unsafe")
-        self.intervened_windows[split] += int(record["labels"]["target_source"] == "leaf")
+        self.intervened_windows[split] += int(labels["target_source"] != "expert")
+        self.target_sources[labels["target_source"]][split] += 1
         for leaf in t["counterfactual_reasoning"]:
             self.leaf_outcomes[f"{leaf['short']}-{leaf['long']}"][leaf["outcome"]] += 1
         ma = t["action_planning"]["meta_action"]
         self.meta_actions[f"{ma['short']}-{ma['long']}"] += 1
+        crit = labels.get("critical_object")
+        self.critical_reasons[crit["reason"] if crit else "none"] += 1
+        leaves = labels["leaves"]
+        n_safe = sum(lf["safe"] for lf in leaves)
+        r = self.robust
+        r["leaves"] += len(leaves)
+        r["safe_leaves"] += n_safe
+        r["accident_windows" if accident else "normal_windows"] += 1
+        if accident:
+            r["accident_windows_with_safe_leaf"] += int(n_safe > 0)
+            tti = labels.get("time_to_impact_s")
+            if tti is not None:
+                bucket = self.impact.setdefault(f"{tti:g}", Counter())
+                bucket["windows"] += 1
+                bucket["with_safe_leaf"] += int(n_safe > 0)
+        else:
+            r["normal_windows_keeping_expert"] += int(labels["target_source"] == "expert")
+        if "safe_log_replay" in leaves[0]:
+            flips = sum(lf["safe"] != lf["safe_log_replay"] for lf in leaves)
+            r["leaf_flips_log_replay_vs_reactive"] += flips
+            r["windows_with_a_flip"] += int(flips > 0)
+
+    def robustness(self) -> dict[str, Any]:
+        """Shares that say how informative and how stable the labels are (docs/labels.md)."""
+        r = self.robust
+
+        def share(num: str, den: str) -> float | None:
+            return round(r[num] / r[den], 4) if r[den] else None
+
+        out: dict[str, Any] = {
+            "safe_leaf_share": share("safe_leaves", "leaves"),
+            "accident_windows_with_safe_leaf": share("accident_windows_with_safe_leaf", "accident_windows"),
+            "normal_windows_keeping_expert": share("normal_windows_keeping_expert", "normal_windows"),
+            "leaf_unsafe_targets": sum(self.target_sources["leaf_unsafe"].values()),
+            "leaf_unsafe_share": round(sum(self.target_sources["leaf_unsafe"].values()) / max(sum(self.windows.values()), 1), 4),
+            "accident_windows_with_safe_leaf_by_time_to_impact_s": {
+                k: {"windows": v["windows"], "with_safe_leaf": v["with_safe_leaf"],
+                    "share": round(v["with_safe_leaf"] / v["windows"], 4)}
+                for k, v in sorted(self.impact.items(), key=lambda kv: float(kv[0]))},
+        }
+        if "leaf_flips_log_replay_vs_reactive" in r or "windows_with_a_flip" in r:
+            out["leaf_flips_log_replay_vs_reactive"] = r["leaf_flips_log_replay_vs_reactive"]
+            out["windows_with_a_flip"] = r["windows_with_a_flip"]
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         splits = sorted(self.windows)
+        keys = ("windows", "collision_scene_windows", "unsafe_windows", "intervened_windows")
         per = {s: {"windows": self.windows[s], "collision_scene_windows": self.collision_windows[s],
-                   "unsafe_windows": self.unsafe_windows[s], "intervened_windows": self.intervened_windows[s]}
+                   "unsafe_windows": self.unsafe_windows[s], "intervened_windows": self.intervened_windows[s],
+                   "target_sources": {k: v[s] for k, v in self.target_sources.items()}}
                for s in splits}
-        total = {k: sum(v[k] for v in per.values()) for k in
-                 ("windows", "collision_scene_windows", "unsafe_windows", "intervened_windows")}
+        total: dict[str, Any] = {k: sum(v[k] for v in per.values()) for k in keys}
+        total["target_sources"] = {k: sum(v.values()) for k, v in self.target_sources.items()}
         return {
             "total": total,
             "per_split": per,
             "leaf_outcomes": {k: {"Safe": v["Safe"], "Unsafe": v["Unsafe"]} for k, v in self.leaf_outcomes.items()},
             "meta_actions": dict(sorted(self.meta_actions.items())),
+            "critical_object_reasons": dict(sorted(self.critical_reasons.items())),
             "skipped_windows": dict(sorted(self.skipped_windows.items())),
+            "label_robustness": self.robustness(),
         }
 
 
 def counts_table(counts: dict[str, Any], scan: dict[str, Any]) -> str:
     """The human summary ``ccot build`` prints."""
-    lines = ["split   windows  collision-scene  Unsafe  intervened"]
+    lines = ["split   windows  collision-scene  Unsafe  intervened  target: expert / leaf / leaf_unsafe"]
     rows = dict(counts["per_split"])
     rows["total"] = counts["total"]
     for split, c in rows.items():
+        ts = c["target_sources"]
         lines.append(f"{split:<7} {c['windows']:>7}  {c['collision_scene_windows']:>15}  {c['unsafe_windows']:>6}  "
-                     f"{c['intervened_windows']:>10}")
+                     f"{c['intervened_windows']:>10}  {ts['expert']} / {ts['leaf']} / {ts['leaf_unsafe']}")
     lines.append("leaf outcomes (Safe/Unsafe): " + ", ".join(
         f"{k} {v['Safe']}/{v['Unsafe']}" for k, v in counts["leaf_outcomes"].items()))
     lines.append("selected meta-actions: " + ", ".join(f"{k} {v}" for k, v in counts["meta_actions"].items()))
+    lines.append("critical object chosen by: " + ", ".join(f"{k} {v}" for k, v in counts["critical_object_reasons"].items()))
+    rb = counts["label_robustness"]
+    pct = lambda v: "N/A" if v is None else f"{100 * v:.1f} %"  # noqa: E731
+    line = (f"labels: Safe leaves {pct(rb['safe_leaf_share'])}; accident windows with a Safe leaf "
+            f"{pct(rb['accident_windows_with_safe_leaf'])} (by time to impact: "
+            + ", ".join(f"{k} s {pct(v['share'])}" for k, v in rb["accident_windows_with_safe_leaf_by_time_to_impact_s"].items())
+            + f"); normal windows keeping the expert {pct(rb['normal_windows_keeping_expert'])}; "
+            f"leaf_unsafe targets {rb['leaf_unsafe_targets']}")
+    if "leaf_flips_log_replay_vs_reactive" in rb:
+        line += f"; leaf outcomes that flip with log-replay agents {rb['leaf_flips_log_replay_vs_reactive']}"
+    lines.append(line)
     skipped = counts["skipped_windows"]
     lines.append("skipped windows: " + (", ".join(f"{k}: {v}" for k, v in skipped.items()) if skipped else "none"))
     lines.append(f"scenarios: {scan['found']} found, {scan['loaded']} loaded, {len(scan['skipped'])} skipped")
@@ -133,76 +206,123 @@ def counts_table(counts: dict[str, Any], scan: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def make_record(scenario, index: int, split: str, cfg: LabellerConfig) -> dict[str, Any]:
-    """One JSONL record: inputs from the history only, target and labels from the full window."""
-    target, labels = label_window(scenario, index, cfg)
-    CCoTTarget.model_validate(target)  # the schema is checked before anything is written
-    prompt_input = window_input(history_of(scenario, index), cfg.window)
-    frame = int(scenario.frames[index])
-    return {
-        "id": f"{scenario.ref.scenario_type}/{scenario.name}/{scenario.agent}/{frame:03d}",
-        "scenario": scenario.name,
-        "scenario_type": scenario.ref.scenario_type,
-        "agent": scenario.agent,
-        "frame": frame,
-        "split": split,
-        "collision_scene": scenario.ref.is_accident,
-        "messages": build_messages(prompt_input, cfg.prompt_params(), "full", target),
-        "target": target,
-        "labels": labels,
-    }
+def make_records(items: list[tuple[Scenario, int, str]], cfg: LabellerConfig) -> list[dict[str, Any]]:
+    """JSONL records of many windows: inputs from the history only, target and labels from the full window.
+
+    The prompt text is rendered from the record's own ``inputs`` block (4 decimals), so what the
+    model reads and what a consumer reads from ``inputs`` are the same numbers.
+
+    Args:
+        items: ``(scenario, analysis frame index, split)`` triples.
+    """
+    labelled = label_windows([(sc, i) for sc, i, _ in items], cfg)
+    records = []
+    for (scenario, index, split), (target, labels) in zip(items, labelled, strict=True):
+        frame = int(scenario.frames[index])
+        inputs = window_input(history_of(scenario, index), cfg.window).to_json()
+        shown = WindowInput.from_json(inputs, scenario=scenario.name, scenario_type=scenario.ref.scenario_type,
+                                      agent=scenario.agent, frame=frame)
+        records.append({
+            "id": f"{scenario.ref.scenario_type}/{scenario.name}/{scenario.agent}/{frame:03d}",
+            "scenario": scenario.name,
+            "scenario_type": scenario.ref.scenario_type,
+            "agent": scenario.agent,
+            "frame": frame,
+            "split": split,
+            "collision_scene": scenario.ref.is_accident,
+            "inputs": inputs,
+            "messages": build_messages(shown, cfg.prompt_params(), "full", target),
+            "target": target,
+            "labels": labels,
+        })
+    return records
 
 
-def build_dataset(cfg: DictConfig, progress: bool = True) -> dict[str, Any]:
-    """Build the dataset described by a ``build`` config; returns the manifest (also written)."""
-    data_root = Path(cfg.data_root).resolve()
-    out_dir = Path(cfg.out_dir)
-    if out_dir.exists() and any(out_dir.iterdir()) and not cfg.overwrite:
-        raise FileExistsError(f"out_dir {out_dir} exists and is not empty; pass overwrite=true to replace it")
+def make_record(scenario: Scenario, index: int, split: str, cfg: LabellerConfig) -> dict[str, Any]:
+    """One JSONL record (see :func:`make_records`)."""
+    return make_records([(scenario, index, split)], cfg)[0]
+
+
+class BuildConfig(BaseModel):
+    """The ``build`` config's own keys (``loader`` and ``labeller`` are validated by their stages)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    data_root: str
+    out_dir: str
+    agents: list[str] = Field(min_length=1)
+    split: SplitConfig
+    overwrite: StrictBool = False
+    progress: StrictBool = True
+    batch_windows: int = Field(64, gt=0)  # windows labelled together (one vectorised pass per batch)
+    loader: dict[str, Any]
+    labeller: dict[str, Any]
+
+
+def build_dataset(cfg: DictConfig, progress: bool | None = None) -> dict[str, Any]:
+    """Build the dataset described by a ``build`` config; returns the manifest (also written).
+
+    Raises:
+        ConfigError: a config value has the wrong type or range (named).
+        OutputDirError: out_dir is not empty without overwrite=true, or is being written by another run.
+    """
+    if OmegaConf.is_missing(cfg, "data_root") or OmegaConf.is_missing(cfg, "out_dir"):
+        raise ConfigError("ccot build needs data_root=DIR (a DeepAccident root) and out_dir=DIR")
+    bc = validate_config(cfg, BuildConfig)
+    show = bc.progress if progress is None else progress
+    data_root = Path(bc.data_root).resolve()
     labeller = LabellerConfig.from_cfg(cfg.labeller)
-    split_cfg = SplitConfig.from_cfg(cfg.split)
-    agents = list(cfg.agents)
-    refs = discover_scenarios(data_root, agent=agents[0])
-    splits = assign_splits(refs, split_cfg)
-    scan = ScanReport(data_root)
-    counts = BuildCounts()
-    records: dict[str, list[dict[str, Any]]] = defaultdict(list)
-    timing = Counter()
-    for agent in agents:
-        loader = LoaderConfig.from_cfg({**to_container(cfg.loader), "agent": agent})
-        t_load = time.perf_counter()
-        for scenario in iter_scenarios(refs, loader, scan, progress=progress, desc=f"build {agent}"):
+    loaders = [LoaderConfig.from_cfg({**to_container(cfg.loader), "agent": agent}) for agent in bc.agents]
+    with stage_output(bc.out_dir, overwrite=bc.overwrite, stage="build") as tmp:
+        refs = discover_scenarios(data_root, agent=bc.agents[0])
+        splits = assign_splits(refs, bc.split)
+        scan = ScanReport(data_root)
+        counts = BuildCounts()
+        records: dict[str, list[dict[str, Any]]] = defaultdict(list)
+        timing: Counter = Counter()
+        pending: list[tuple[Scenario, int, str]] = []
+
+        def flush() -> None:
             t0 = time.perf_counter()
-            timing["load_s"] += t0 - t_load
-            indices, skipped = analysis_frames(scenario, labeller.window)
-            counts.skipped_windows.update(skipped)
-            split = splits[scenario.name]
-            for index in indices:
-                record = make_record(scenario, index, split, labeller)
-                records[split].append(record)
-                counts.add(split, record)
+            for record in make_records(pending, labeller):
+                records[record["split"]].append(record)
+                counts.add(record["split"], record)
             timing["label_s"] += time.perf_counter() - t0
-            timing["windows"] += len(indices)
+            timing["windows"] += len(pending)
+            pending.clear()
+
+        for loader in loaders:
             t_load = time.perf_counter()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    split_names = ["train", "val"] + (["test"] if "test" in records else [])
-    for split in split_names:
-        rows = sorted(records.get(split, []), key=lambda r: (r["scenario_type"], r["scenario"], r["agent"], r["frame"]))
-        with open(out_dir / f"{split}.jsonl", "w", encoding="utf-8") as fh:
-            for row in rows:
-                fh.write(json.dumps(row, ensure_ascii=False) + "\n")
-    resolved = to_container(cfg)
-    for key in ("overwrite", "progress", "out_dir"):  # where and how it ran, not what it built
-        resolved.pop(key, None)
-    manifest = {
-        "ccot_version": __version__,
-        "config": resolved,
-        "config_hash": config_hash(resolved),
-        "files": {s: f"{s}.jsonl" for s in split_names},
-        "counts": counts.to_dict(),
-        "scan": scan.to_dict(),
-    }
-    (out_dir / "manifest.json").write_text(json.dumps(manifest, indent=2, ensure_ascii=False) + "\n")
+            for scenario in iter_scenarios(refs, loader, scan, progress=show, desc=f"build {loader.agent}"):
+                timing["load_s"] += time.perf_counter() - t_load
+                indices, skipped = analysis_frames(scenario, labeller.window)
+                counts.skipped_windows.update(skipped)
+                pending += [(scenario, i, splits[scenario.name]) for i in indices]
+                if len(pending) >= bc.batch_windows:
+                    flush()
+                t_load = time.perf_counter()
+        if pending:
+            flush()
+        split_names = ["train", "val"] + (["test"] if "test" in records else [])
+        t0 = time.perf_counter()
+        for split in split_names:
+            rows = sorted(records.get(split, []), key=lambda r: (r["scenario_type"], r["scenario"], r["agent"], r["frame"]))
+            with open(tmp / f"{split}.jsonl", "wb") as fh:
+                for row in rows:
+                    fh.write(dumps_line(row))
+        timing["write_s"] += time.perf_counter() - t0
+        resolved = to_container(cfg)
+        for key in ("overwrite", "progress", "out_dir", "batch_windows"):  # where and how it ran, not what it built
+            resolved.pop(key, None)
+        manifest = {
+            "ccot_version": __version__,
+            "config": resolved,
+            "config_hash": config_hash(resolved),
+            "files": {s: f"{s}.jsonl" for s in split_names},
+            "counts": counts.to_dict(),
+            "scan": scan.to_dict(),
+        }
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
     manifest["_timing"] = dict(timing)  # not written: timings would break byte-identical output
     return manifest
 
@@ -210,13 +330,14 @@ def build_dataset(cfg: DictConfig, progress: bool = True) -> dict[str, Any]:
 def run(cfg: DictConfig) -> int:
     """Build DeepAccident-CCoT: sliding windows, TTC risk, the 3x3 meta-action tree, five-stage JSON.
 
-    Writes OUT/train.jsonl, OUT/val.jsonl and OUT/manifest.json and prints the counts table.
+    Writes OUT/train.jsonl, OUT/val.jsonl (and OUT/test.jsonl with split.mode=official) and
+    OUT/manifest.json, and prints the counts table.
     """
-    manifest = build_dataset(cfg, progress=bool(cfg.progress))
+    manifest = build_dataset(cfg)
     timing = manifest.pop("_timing")
     print(counts_table(manifest["counts"], manifest["scan"]))
     wps = timing["windows"] / max(timing["label_s"], 1e-9)
-    print(f"labelling {timing['windows']} windows took {timing['label_s']:.2f} s ({wps:.0f} windows/s); "
-          f"loading {timing['load_s']:.2f} s")
-    print(f"wrote {Path(cfg.out_dir).resolve()}/{{train,val}}.jsonl and manifest.json")
+    print(f"labelling {timing['windows']} windows took {timing['label_s']:.2f} s ({wps:.0f} windows/s, records "
+          f"included); loading {timing['load_s']:.2f} s; writing {timing['write_s']:.2f} s")
+    print(f"wrote {Path(cfg.out_dir).resolve()}/{{{','.join(manifest['files'])}}}.jsonl and manifest.json")
     return 0

@@ -1,25 +1,53 @@
 """The C-CoT labeller: one window of a scenario -> its five-stage target and every number behind it.
 
-Pure functions over :class:`ccot.data.types.Scenario`. The target (``full`` variant) follows the
-paper's section III-D; ``labels`` keeps each TTC, rollout and threshold so any target can be
-re-derived or audited. All positions in the outputs are in the ego frame at the analysis time t.
+Pure functions over :class:`ccot.data.types.Scenario`. One function per C-CoT stage, each
+returning its pydantic model of :mod:`ccot.labels.schema` (:func:`scene_stage`,
+:func:`critical_stage`, :func:`risk_stage`, :func:`counterfactual_stage`, :func:`plan_stage`);
+:func:`label_window` composes them into a :class:`~ccot.labels.schema.CCoTTarget` and the
+``labels`` that keep each TTC, rollout, contact and threshold, so any target can be re-derived
+or audited. All positions in the outputs are in the ego frame at the analysis time t.
+
+Two stage-4 tests (``mode``), see docs/labels.md:
+
+- ``rollout`` (default, ``labeller=rollout``): a leaf is Unsafe iff the ego box grown by
+  ``margin_m`` touches an actor along the leaf's own 0.1 s rollout; followers react with IDM
+  (:mod:`ccot.labels.rollout`).
+- ``cv_ttc`` (``labeller=cv_ttc``, the paper-literal reading): a leaf is Unsafe iff a
+  constant-velocity TTC started from any of its rollout states is below the threshold.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
+from pydantic import Field, StrictBool
+from pydantic.dataclasses import dataclass as pydantic_dataclass
 
-from ccot.data.types import CLASSES, DT_S, Scenario
-from ccot.geometry import to_local_frame, wrap_angle
-from ccot.labels.schema import LEAF_ORDER, NUM_WAYPOINTS, WAYPOINT_DT_S
-from ccot.labels.tree import TreeConfig, follow_path, leaf_speeds_and_distances, select_leaf
+from ccot.config import STRICT_CONFIG, validate_config
+from ccot.constants import DT_S, NUM_WAYPOINTS, WAYPOINT_DT_S
+from ccot.data.types import CLASSES, VEHICLE_CLASSES, Scenario, ScenarioMeta
+from ccot.geometry import follow_path, path_arc_lengths, project_onto_path, to_local_frame, wrap_angle
+from ccot.idm import IDMParams
+from ccot.labels.rollout import FollowerRule, RolloutOutcomes, WindowRollouts, rollout_outcomes
+from ccot.labels.schema import (
+    LEAF_ORDER,
+    ActionPlanning,
+    CCoTTarget,
+    CriticalObject,
+    LeafOutcome,
+    MetaAction,
+    RiskEstimation,
+    SceneDescription,
+)
+from ccot.labels.tree import TreeConfig, leaf_speeds_and_distances, select_leaf
 from ccot.labels.ttc import TTCConfig, min_ttc, time_to_collision
 from ccot.labels.windows import FutureStates, WindowConfig, future_states
 
-LABELLER_VERSION = "1.0"
+LABELLER_VERSION = "2.0"
+TARGET_SOURCES = ("expert", "leaf", "leaf_unsafe")
 WEATHER_NAMES = {
     "Clear": "clear",
     "Cloudy": "cloudy",
@@ -29,31 +57,45 @@ WEATHER_NAMES = {
     "MidRain": "rain",
     "HardRain": "heavy rain",
 }
+_ROLE_OF_AGENT = {
+    "ego_vehicle": "ego",
+    "ego_vehicle_behind": "ego_behind",
+    "other_vehicle": "other",
+    "other_vehicle_behind": "other_behind",
+}
+_POSITIONS = ("front", "front-left", "left", "back-left", "back", "back-right", "right", "front-right")
 
 
-@dataclass(frozen=True)
+@pydantic_dataclass(frozen=True, config=STRICT_CONFIG)
 class LabellerConfig:
-    window: WindowConfig = field(default_factory=WindowConfig)
-    ttc: TTCConfig = field(default_factory=TTCConfig)
-    tree: TreeConfig = field(default_factory=TreeConfig)
-    pre_impact_s: float = 3.0  # [s] frames this close before an accident's collision frame are Unsafe
-    ttc_classes: tuple[str, ...] = CLASSES  # actor classes counted for TTC (static props included)
-    stationary_speed_mps: float = 0.5  # [m/s] below this an actor is "stationary"
-    stopping_speed_mps: float = 1.0  # [m/s] ends its recorded future below this (from above): "stopping"
-    turn_angle_rad: float = 0.5  # [rad] heading change over the future that counts as a turn (~29 deg)
+    """Every value of a ``labeller`` config group (``configs/labeller/*.yaml``)."""
+
+    mode: Literal["rollout", "cv_ttc"] = "rollout"  # how a leaf is judged (module docstring)
+    window: WindowConfig = Field(default_factory=WindowConfig)
+    ttc: TTCConfig = Field(default_factory=TTCConfig)
+    tree: TreeConfig = Field(default_factory=TreeConfig)
+    margin_m: float = Field(0.3, ge=0)  # [m] rollout mode: the ego box grows by this on every side
+    reactive: Literal["idm", "none"] = "idm"  # rollout mode: followers react (idm) or replay their log
+    idm: IDMParams = Field(default_factory=IDMParams)
+    follower: FollowerRule = Field(default_factory=FollowerRule)
+    future_actors: StrictBool = True  # actors that first appear within the horizon take part in stage 4
+    critical_fallback: Literal["corridor", "nearest"] = "corridor"  # critical object without a finite TTC
+    corridor_half_width_m: float = Field(2.0, gt=0)  # [m] corridor: the ego's path ahead, this far each side
+    pre_impact_s: float = Field(3.0, ge=0)  # [s] frames this close before an accident's collision frame are Unsafe
+    ttc_classes: tuple[str, ...] = CLASSES  # actor classes counted for TTC and contact (static props included)
+    stationary_speed_mps: float = Field(0.5, ge=0)  # [m/s] below this an actor is "stationary"
+    stopping_speed_mps: float = Field(1.0, ge=0)  # [m/s] ends its recorded future below this (from above): "stopping"
+    turn_angle_rad: float = Field(0.5, gt=0)  # [rad] heading change over the future that counts as a turn (~29 deg)
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.ttc_classes) - set(CLASSES))
+        if unknown:
+            raise ValueError(f"labeller.ttc_classes: unknown classes {unknown}; expected a subset of {CLASSES}")
 
     @classmethod
     def from_cfg(cls, cfg) -> LabellerConfig:
-        return cls(
-            window=WindowConfig.from_cfg(cfg.window),
-            ttc=TTCConfig.from_cfg(cfg.ttc),
-            tree=TreeConfig.from_cfg(cfg.tree),
-            pre_impact_s=float(cfg.pre_impact_s),
-            ttc_classes=tuple(cfg.ttc_classes),
-            stationary_speed_mps=float(cfg.stationary_speed_mps),
-            stopping_speed_mps=float(cfg.stopping_speed_mps),
-            turn_angle_rad=float(cfg.turn_angle_rad),
-        )
+        """Validate a ``labeller`` config node (errors name the key, e.g. ``labeller.window.stride_s``)."""
+        return validate_config(cfg, cls, "labeller.")
 
     def prompt_params(self) -> dict[str, float]:
         """Numbers the task prompts quote."""
@@ -64,6 +106,12 @@ class LabellerConfig:
             "accel": abs(self.tree.accel_mps2["acc"]),
         }
 
+    def safety_block(self) -> dict[str, Any]:
+        """``labels.safety``: which leaf test produced the labels."""
+        rollout = self.mode == "rollout"
+        return {"mode": self.mode, "margin_m": self.margin_m if rollout else None, "horizon_s": self.window.future_s,
+                "reactive": self.reactive if rollout else "none"}
+
 
 def _r(x: float, nd: int = 4) -> float | None:
     """Round for JSON; None for inf/NaN."""
@@ -73,20 +121,19 @@ def _r(x: float, nd: int = 4) -> float | None:
 def relative_position(local_xy: np.ndarray) -> str:
     """One of 8 sectors (45 deg each, centred on front) by bearing in the ego frame."""
     bearing = np.degrees(np.arctan2(local_xy[1], local_xy[0]))
-    names = ("front", "front-left", "left", "back-left", "back", "back-right", "right", "front-right")
-    return names[int(np.floor((bearing + 22.5) % 360 / 45.0)) % 8]
+    return _POSITIONS[int(np.floor((bearing + 22.5) % 360 / 45.0)) % 8]
 
 
 def actor_behavior(fut: FutureStates, n: int, is_static: bool, cfg: LabellerConfig) -> str:
     """Likely behaviour of actor ``n`` from its recorded future (not the extrapolated part)."""
     if is_static:
         return "stationary"
-    recorded = ~fut.actor_extrapolated[n]
+    recorded = fut.actor_known[n] & ~fut.actor_extrapolated[n]
     speeds = np.linalg.norm(fut.actor_velocity[n][recorded], axis=-1)
     if speeds.max() < cfg.stationary_speed_mps:
         return "stationary"
-    last = int(np.flatnonzero(recorded)[-1])
-    turn = float(wrap_angle(fut.actor_yaw[n, last] - fut.actor_yaw[n, 0]))
+    steps = np.flatnonzero(recorded)
+    turn = float(wrap_angle(fut.actor_yaw[n, steps[-1]] - fut.actor_yaw[n, steps[0]]))
     if turn > cfg.turn_angle_rad:
         return "turning left"
     if turn < -cfg.turn_angle_rad:
@@ -96,115 +143,389 @@ def actor_behavior(fut: FutureStates, n: int, is_static: bool, cfg: LabellerConf
     return "going straight"
 
 
-def label_window(scenario: Scenario, index: int, cfg: LabellerConfig) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Target (``full`` variant, as a dict) and labels for the window ending at frame ``index``."""
-    fut = future_states(scenario, index, cfg.window)
-    k_max = cfg.window.frames(cfg.window.future_s)
-    times = np.arange(k_max + 1) * DT_S
+# ----------------------------------------------------------------------------------------------
+# The window's numbers, prepared once for every stage
+
+
+@dataclass
+class WindowFacts:
+    """One window's future, split into what each stage needs (world frame unless said)."""
+
+    scenario: Scenario
+    index: int
+    frame: int
+    fut: FutureStates
+    k: int  # rollout steps after t
+    times: np.ndarray  # (K+1,) [s] 0 ... T_p
+    wp: np.ndarray  # (6,) step indices of the waypoints
+    origin: np.ndarray  # (2,) ego position at t
+    heading: float  # ego yaw at t
+    ego_size: np.ndarray  # (2,) ego l, w [m]
+    counted: np.ndarray  # (N_fut,) bool: actor class counted for TTC / contact
+    ai: np.ndarray  # (N,) scenario actor indices of the counted actors
+    a_xy: np.ndarray  # (N, K+1, 2)
+    a_yaw: np.ndarray  # (N, K+1)
+    a_v: np.ndarray  # (N, K+1, 2)
+    a_size: np.ndarray  # (N, 2)
+    a_now: np.ndarray  # (N,) counted actors present at t
+    pre_impact: bool
+
+
+def window_facts(scenario: Scenario, index: int, cfg: LabellerConfig) -> WindowFacts:
+    fut = future_states(scenario, index, cfg.window, future_actors=cfg.future_actors and cfg.mode == "rollout")
+    k = cfg.window.frames(cfg.window.future_s)
     acts = scenario.actors
     counted = np.array([acts.categories[i] in cfg.ttc_classes for i in fut.actor_index], dtype=bool)
     ai = fut.actor_index[counted]
-    a_xy, a_yaw, a_v = fut.actor_xy[counted], fut.actor_yaw[counted], fut.actor_velocity[counted]
-    a_size = acts.sizes[ai, :2] if ai.size else np.zeros((0, 2))
-    ego_size = scenario.ego.size[:2]
-    origin, heading = fut.ego_xy[0], float(fut.ego_yaw[0])
-
-    # --- Stage 3: current risk (TTC at t) ------------------------------------------------------
-    ttc_now = time_to_collision(fut.ego_xy[:1], fut.ego_yaw[:1], fut.ego_velocity[:1], ego_size,
-                                a_xy[:, :1].transpose(1, 0, 2), a_yaw[:, :1].T, a_v[:, :1].transpose(1, 0, 2),
-                                a_size, cfg.ttc)[0]
-    current_min = float(min_ttc(ttc_now[None])[0])
     frame = int(scenario.frames[index])
     pre_impact = scenario.collision_frame is not None and (
         scenario.collision_frame - frame <= cfg.window.frames(cfg.pre_impact_s)
     )
-    unsafe_now = current_min < cfg.ttc.threshold_s or pre_impact
+    return WindowFacts(
+        scenario=scenario, index=index, frame=frame, fut=fut, k=k, times=np.arange(k + 1) * DT_S,
+        wp=(np.arange(1, NUM_WAYPOINTS + 1) * cfg.window.frames(WAYPOINT_DT_S)).astype(int),
+        origin=fut.ego_xy[0], heading=float(fut.ego_yaw[0]), ego_size=scenario.ego.size[:2], counted=counted, ai=ai,
+        a_xy=fut.actor_xy[counted], a_yaw=fut.actor_yaw[counted], a_v=fut.actor_velocity[counted],
+        a_size=acts.sizes[ai, :2] if ai.size else np.zeros((0, 2)), a_now=fut.present_at_t[counted],
+        pre_impact=bool(pre_impact),
+    )
 
-    # --- Stage 4: leaves and the expert, TTC along each rollout ------------------------------
-    v0 = float(np.linalg.norm(fut.ego_velocity[0]))
-    speed, dist = leaf_speeds_and_distances(v0, times, cfg.tree)  # (9, K+1)
-    leaf_xy, leaf_yaw = follow_path(fut.path_xy, fut.path_yaw, dist)  # (9, K+1, 2), (9, K+1)
-    leaf_v = speed[..., None] * np.stack([np.cos(leaf_yaw), np.sin(leaf_yaw)], axis=-1)
-    steps = np.arange(cfg.tree.first_ttc_step, k_max + 1)
-    roll_xy = np.concatenate([leaf_xy[:, steps], fut.ego_xy[None, steps]]).reshape(-1, 2)  # (10*S, 2)
+
+# ----------------------------------------------------------------------------------------------
+# Stage 1: scene
+
+
+def scene_stage(meta: ScenarioMeta) -> SceneDescription:
+    """Weather, time of day and road layout, from the scenario's meta file."""
+    return SceneDescription(weather=WEATHER_NAMES.get(meta.weather, meta.weather.lower()),
+                            time_of_day=meta.time_of_day.lower(), road_layout=meta.road_type)
+
+
+# ----------------------------------------------------------------------------------------------
+# Stage 3: current risk (TTC at t), computed before stage 2 because the critical object uses it
+
+
+def current_ttc(w: WindowFacts, cfg: LabellerConfig) -> np.ndarray:
+    """(N,) constant-velocity TTC at t of every counted actor (inf for actors not present at t)."""
+    now = np.flatnonzero(w.a_now)
+    ttc = np.full(w.ai.size, np.inf)
+    fut = w.fut
+    if now.size:
+        ttc[now] = time_to_collision(fut.ego_xy[:1], fut.ego_yaw[:1], fut.ego_velocity[:1], w.ego_size,
+                                     w.a_xy[now, :1].transpose(1, 0, 2), w.a_yaw[now, :1].T,
+                                     w.a_v[now, :1].transpose(1, 0, 2), w.a_size[now], cfg.ttc)[0]
+    return ttc
+
+
+def risk_stage(ttc_now: np.ndarray, pre_impact: bool, cfg: LabellerConfig) -> RiskEstimation:
+    """Unsafe when the minimum TTC at t is below the threshold or t is in the pre-impact window."""
+    current_min = float(min_ttc(ttc_now[None])[0])
+    unsafe = current_min < cfg.ttc.threshold_s or pre_impact
+    return RiskEstimation(level="Unsafe" if unsafe else "Safe", min_ttc_s=_r(current_min, 2))
+
+
+# ----------------------------------------------------------------------------------------------
+# Stage 2: critical object
+
+
+def _corridor_hits(w: WindowFacts, cand: np.ndarray, local_all: np.ndarray, reach_m: float,
+                   cfg: LabellerConfig) -> np.ndarray:
+    """(C,) whether each candidate actor enters the ego's corridor within the horizon: its path ahead
+    up to ``reach_m`` (extended straight), ``corridor_half_width_m`` to each side."""
+    path_local, _ = to_local_frame(w.fut.path_xy, w.fut.path_yaw, w.origin, w.heading)
+    s_path, keep = path_arc_lengths(path_local)
+    path_local = path_local[keep & (s_path <= reach_m + 1.0)]
+    if path_local.shape[0] < 2:  # a stopped ego or a recording that ends at t: straight ahead
+        path_local = np.array([[0.0, 0.0], [1.0, 0.0]])
+    s, lat, _ = project_onto_path(np.nan_to_num(local_all[cand], nan=1e9), path_local)
+    return ((s >= 0) & (s <= reach_m) & (np.abs(lat) <= cfg.corridor_half_width_m)).any(axis=1)
+
+
+def critical_stage(
+    w: WindowFacts, ttc_now: np.ndarray, cfg: LabellerConfig, tree_reach_m: float
+) -> tuple[list[CriticalObject], int | None, str | None]:
+    """The most critical road user and why it was chosen.
+
+    In an accident scene's pre-impact window: the colliding partner named by the meta file.
+    Otherwise the actor with the minimum finite TTC at t (ties to the nearest). Without one:
+    ``critical_fallback=nearest`` takes the nearest actor; ``corridor`` takes the nearest moving
+    actor ahead of the ego that enters its corridor (its path ahead over the distance the fastest
+    leaf covers, ``corridor_half_width_m`` each side) within the horizon, else the nearest
+    non-static actor ahead, else nobody (followers behind and static props are critical only
+    through TTC).
+
+    Returns:
+        (critical_objects, counted-actor index or None, reason or None).
+    """
+    acts = w.scenario.actors
+    if not w.ai.size:
+        return [], None, None
+    local_now, _ = to_local_frame(w.a_xy[:, 0], w.a_yaw[:, 0], w.origin, w.heading)
+    dist_now = np.linalg.norm(local_now, axis=-1)
+    now = w.a_now
+    critical, reason = None, None
+    meta = w.scenario.meta
+    if w.pre_impact and meta.colliding_ids is not None:
+        own_id = meta.agent_ids.get(_ROLE_OF_AGENT.get(w.scenario.agent, ""), None)
+        partners = [i for i in meta.colliding_ids if i != own_id]
+        hits = [int(np.flatnonzero((acts.ids[w.ai] == p) & now)[0]) for p in partners
+                if np.any((acts.ids[w.ai] == p) & now)]
+        if hits:
+            critical, reason = hits[0], "pre_impact_partner"
+    if critical is None and now.any():
+        if np.isfinite(ttc_now).any():
+            order = np.lexsort((dist_now, ttc_now))
+            critical, reason = int(order[0]), "min_ttc"
+        elif cfg.critical_fallback == "nearest":
+            critical, reason = int(np.argmin(np.where(now, dist_now, np.inf))), "nearest"
+        else:
+            ahead = now & (local_now[:, 0] > 0) & ~acts.is_static[w.ai]
+            moving = np.linalg.norm(np.nan_to_num(w.a_v), axis=-1).max(axis=1) >= cfg.stationary_speed_mps
+            cand = np.flatnonzero(ahead & moving)
+            in_corridor = np.zeros(w.ai.size, dtype=bool)
+            if cand.size:
+                local_all, _ = to_local_frame(w.a_xy[cand], w.a_yaw[cand], w.origin, w.heading)
+                in_corridor[cand] = _corridor_hits(w, np.arange(cand.size), local_all, tree_reach_m, cfg)
+            if in_corridor.any():
+                critical, reason = int(np.argmin(np.where(in_corridor, dist_now, np.inf))), "corridor_ahead"
+            elif ahead.any():
+                critical, reason = int(np.argmin(np.where(ahead, dist_now, np.inf))), "nearest_ahead"
+    if critical is None:
+        return [], None, None
+    n_fut = int(np.flatnonzero(w.counted)[critical])
+    obj = CriticalObject(
+        id=int(acts.ids[w.ai[critical]]),
+        category=acts.categories[w.ai[critical]],
+        position=relative_position(local_now[critical]),
+        distance_m=float(dist_now[critical]),
+        behavior=actor_behavior(w.fut, n_fut, bool(acts.is_static[w.ai[critical]]), cfg),
+    )
+    return [obj], critical, reason
+
+
+# ----------------------------------------------------------------------------------------------
+# Stage 4: the counterfactual tree
+
+
+@dataclass
+class TreeOutcome:
+    """Stage 4's numbers: every rollout (9 leaves then the expert) and its verdict."""
+
+    leaves: list[LeafOutcome]
+    leaf_min: np.ndarray  # (9,) [s] min TTC (cv_ttc) or first contact time (rollout), inf = none
+    leaf_safe: np.ndarray  # (9,) bool
+    expert_min: float
+    expert_safe: bool
+    chosen: int  # index in LEAF_ORDER of the selected leaf
+    target_source: str  # expert | leaf | leaf_unsafe
+    leaf_wp: np.ndarray  # (9, 6, 2) leaf waypoints, ego frame (unrounded)
+    leaf_wp_yaw: np.ndarray  # (9, 6)
+    expert_wp: np.ndarray  # (6, 2)
+    mean_l2: np.ndarray  # (9,) [m] to the expert's waypoints
+    reach_m: float  # [m] distance the fastest leaf covers over the horizon
+    ego_local: np.ndarray  # (10, K+1, 3) rollouts from t, ego frame (unrounded)
+    contacts: RolloutOutcomes | None  # rollout mode
+    safe_log_replay: np.ndarray | None  # (10,) rollout mode with reactive agents: the verdict on log replay
+
+
+def _cv_ttc_verdicts(w: WindowFacts, leaf_xy, leaf_yaw, leaf_v, cfg: LabellerConfig) -> np.ndarray:
+    """(10,) min TTC along each rollout (leaves then expert), the paper-literal reading."""
+    fut = w.fut
+    steps = np.arange(cfg.tree.first_ttc_step, w.k + 1)
+    roll_xy = np.concatenate([leaf_xy[:, steps], fut.ego_xy[None, steps]]).reshape(-1, 2)
     roll_yaw = np.concatenate([leaf_yaw[:, steps], fut.ego_yaw[None, steps]]).reshape(-1)
     roll_v = np.concatenate([leaf_v[:, steps], fut.ego_velocity[None, steps]]).reshape(-1, 2)
     rep = len(LEAF_ORDER) + 1
     ttc_roll = time_to_collision(
-        roll_xy, roll_yaw, roll_v, ego_size,
-        np.tile(a_xy[:, steps].transpose(1, 0, 2), (rep, 1, 1)),
-        np.tile(a_yaw[:, steps].T, (rep, 1)),
-        np.tile(a_v[:, steps].transpose(1, 0, 2), (rep, 1, 1)),
-        a_size, cfg.ttc,
-    )  # (10*S, N)
-    per_step = min_ttc(ttc_roll).reshape(rep, steps.size)
-    rollout_min = per_step.min(axis=1)  # (10,) leaves then the expert
-    leaf_min, expert_min = rollout_min[:-1], float(rollout_min[-1])
-    leaf_safe = leaf_min >= cfg.ttc.threshold_s
-    expert_safe = expert_min >= cfg.ttc.threshold_s
+        roll_xy, roll_yaw, roll_v, w.ego_size,
+        np.tile(w.a_xy[:, steps].transpose(1, 0, 2), (rep, 1, 1)),
+        np.tile(w.a_yaw[:, steps].T, (rep, 1)),
+        np.tile(w.a_v[:, steps].transpose(1, 0, 2), (rep, 1, 1)),
+        w.a_size, cfg.ttc,
+    )
+    return min_ttc(ttc_roll).reshape(rep, steps.size).min(axis=1)
 
-    wp = (np.arange(1, NUM_WAYPOINTS + 1) * cfg.window.frames(WAYPOINT_DT_S)).astype(int)
-    leaf_wp, leaf_wp_yaw = to_local_frame(leaf_xy[:, wp], leaf_yaw[:, wp], origin, heading)
-    expert_wp, _ = to_local_frame(fut.ego_xy[wp], fut.ego_yaw[wp], origin, heading)
+
+@dataclass
+class _EgoRollouts:
+    """The 9 leaves and the expert from t, world frame and ego frame (unrounded)."""
+
+    speed: np.ndarray  # (9, K+1) [m/s] leaf speeds
+    dist: np.ndarray  # (9, K+1) [m] leaf distances along the path
+    leaf_xy: np.ndarray  # (9, K+1, 2) world
+    leaf_yaw: np.ndarray  # (9, K+1)
+    local: np.ndarray  # (10, K+1, 3) ego frame at t, leaves then the expert
+
+
+def _ego_rollouts(w: WindowFacts, cfg: LabellerConfig) -> _EgoRollouts:
+    fut = w.fut
+    v0 = float(np.linalg.norm(fut.ego_velocity[0]))
+    speed, dist = leaf_speeds_and_distances(v0, w.times, cfg.tree)  # (9, K+1)
+    leaf_xy, leaf_yaw = follow_path(fut.path_xy, fut.path_yaw, dist)  # (9, K+1, 2), (9, K+1)
+    local_xy, local_yaw = to_local_frame(np.concatenate([leaf_xy, fut.ego_xy[None]]),
+                                         np.concatenate([leaf_yaw, fut.ego_yaw[None]]), w.origin, w.heading)
+    return _EgoRollouts(speed, dist, leaf_xy, leaf_yaw, np.concatenate([local_xy, local_yaw[..., None]], axis=-1))
+
+
+def _window_rollouts(w: WindowFacts, ego: _EgoRollouts) -> WindowRollouts:
+    """Stage-4 inputs of the contact test (:mod:`ccot.labels.rollout`)."""
+    acts = w.scenario.actors
+    a_local, a_yaw = to_local_frame(w.a_xy, w.a_yaw, w.origin, w.heading)
+    vehicle = np.array([acts.categories[i] in VEHICLE_CLASSES for i in w.ai], dtype=bool)
+    # The path every rollout runs along: the recorded path from t (its repeated points dropped),
+    # cut after the farthest rollout point and extended straight up to it.
+    expert_local = ego.local[-1, :, :2]
+    expert_arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(expert_local, axis=0).T))])
+    arc = np.concatenate([ego.dist, expert_arc[None]])  # (10, K+1)
+    path_local, path_yaw = to_local_frame(w.fut.path_xy, w.fut.path_yaw, w.origin, w.heading)
+    s_path, keep = path_arc_lengths(path_local)
+    pts, s_k, yaw_k = path_local[keep], s_path[keep], np.unwrap(path_yaw[keep])
+    far = float(arc.max())
+    vertices = pts[: int(np.searchsorted(s_k, far, side="right")) + 1]  # up to the first point beyond the farthest
+    if far >= s_k[-1] or vertices.shape[0] < 2:  # beyond the recording: straight on along the last yaw
+        d = max(far - s_k[-1], 0.0) + 1.0
+        vertices = np.vstack([vertices, pts[-1] + d * np.array([np.cos(yaw_k[-1]), np.sin(yaw_k[-1])])])
+    return WindowRollouts(
+        ego=ego.local, ego_speed=np.concatenate([ego.speed, np.linalg.norm(w.fut.ego_velocity, axis=-1)[None]]),
+        ego_size=np.round(w.ego_size, 4), ego_path=vertices, ego_arc=arc,
+        actors=np.concatenate([a_local, a_yaw[..., None]], axis=-1),
+        actor_speed=np.linalg.norm(w.a_v, axis=-1), actor_size=np.round(w.a_size, 4),
+        movable=w.a_now & ~acts.is_static[w.ai] & vehicle)
+
+
+def counterfactual_stage(w: WindowFacts, ego: _EgoRollouts, contacts: RolloutOutcomes | None,
+                         cfg: LabellerConfig) -> TreeOutcome:
+    """The 9 leaves and the expert judged, and the leaf selected.
+
+    Args:
+        ego: the rollouts of :func:`_ego_rollouts`.
+        contacts: their contacts (rollout mode, :func:`ccot.labels.rollout.rollout_outcomes`);
+            None in cv_ttc mode, where the constant-velocity TTC along each rollout decides.
+    """
+    safe_log = None
+    if contacts is None:
+        leaf_v = ego.speed[..., None] * np.stack([np.cos(ego.leaf_yaw), np.sin(ego.leaf_yaw)], axis=-1)
+        rollout_min = _cv_ttc_verdicts(w, ego.leaf_xy, ego.leaf_yaw, leaf_v, cfg)
+        safe = rollout_min >= cfg.ttc.threshold_s
+    else:
+        rollout_min = contacts.first_contact_s(DT_S)
+        safe = contacts.safe
+        if cfg.reactive == "idm":
+            safe_log = contacts.contact_step_log_replay < 0
+    leaf_min, expert_min = rollout_min[:-1], float(rollout_min[-1])
+    leaf_safe, expert_safe = safe[:-1], bool(safe[-1])
+    local_xy, local_yaw = ego.local[..., :2], ego.local[..., 2]
+    leaf_wp, leaf_wp_yaw = local_xy[:-1, w.wp], local_yaw[:-1, w.wp]
+    expert_wp = local_xy[-1, w.wp]
     mean_l2 = np.linalg.norm(leaf_wp - expert_wp[None], axis=-1).mean(axis=1)
     chosen = select_leaf(leaf_min, leaf_safe, mean_l2, cfg.tree)
-    target_traj = expert_wp if expert_safe else leaf_wp[chosen]
+    source = "expert" if expert_safe else ("leaf" if leaf_safe[chosen] else "leaf_unsafe")
+    leaves = [LeafOutcome(short=s, long=lo, outcome="Safe" if leaf_safe[j] else "Unsafe", min_ttc_s=_r(leaf_min[j], 2))
+              for j, (s, lo) in enumerate(LEAF_ORDER)]
+    return TreeOutcome(leaves=leaves, leaf_min=leaf_min, leaf_safe=leaf_safe, expert_min=expert_min,
+                       expert_safe=expert_safe, chosen=chosen, target_source=source, leaf_wp=leaf_wp,
+                       leaf_wp_yaw=leaf_wp_yaw, expert_wp=expert_wp, mean_l2=mean_l2, reach_m=float(ego.dist.max()),
+                       ego_local=ego.local, contacts=contacts, safe_log_replay=safe_log)
 
-    # --- Stage 2: critical object -----------------------------------------------------------
-    local_now, _ = to_local_frame(a_xy[:, 0], a_yaw[:, 0], origin, heading) if ai.size else (np.zeros((0, 2)), None)
-    dist_now = np.linalg.norm(local_now, axis=-1)
-    critical: int | None = None  # index into the counted actors
-    reason = None
-    if pre_impact and scenario.meta.colliding_ids is not None:
-        own_id = scenario.meta.agent_ids.get(_ROLE_OF_AGENT.get(scenario.agent, ""), None)
-        partners = [i for i in scenario.meta.colliding_ids if i != own_id]
-        hits = [int(np.flatnonzero(acts.ids[ai] == p)[0]) for p in partners if np.any(acts.ids[ai] == p)]
-        if hits:
-            critical, reason = hits[0], "pre_impact_partner"
-    if critical is None and ai.size:
-        if np.isfinite(ttc_now).any():
-            order = np.lexsort((dist_now, ttc_now))
-            critical, reason = int(order[0]), "min_ttc"
-        else:
-            critical, reason = int(np.argmin(dist_now)), "nearest"
-    critical_objects = []
-    if critical is not None:
-        n_all = int(np.flatnonzero(counted)[critical])
-        critical_objects.append({
-            "id": int(acts.ids[ai[critical]]),
-            "category": acts.categories[ai[critical]],
-            "position": relative_position(local_now[critical]),
-            "distance_m": round(float(dist_now[critical]), 2),
-            "behavior": actor_behavior(fut, n_all, bool(acts.is_static[ai[critical]]), cfg),
-        })
 
-    meta = scenario.meta
-    leaves_target = [
-        {"short": s, "long": lo, "outcome": "Safe" if leaf_safe[j] else "Unsafe", "min_ttc_s": _r(leaf_min[j], 2)}
-        for j, (s, lo) in enumerate(LEAF_ORDER)
-    ]
-    target = {
-        "scene_description": {
-            "weather": WEATHER_NAMES.get(meta.weather, meta.weather.lower()),
-            "time_of_day": meta.time_of_day.lower(),
-            "road_layout": meta.road_type,
-        },
-        "critical_objects": critical_objects,
-        "risk_estimation": {"level": "Unsafe" if unsafe_now else "Safe", "min_ttc_s": _r(current_min, 2)},
-        "counterfactual_reasoning": leaves_target,
-        "action_planning": {
-            "meta_action": {"short": LEAF_ORDER[chosen][0], "long": LEAF_ORDER[chosen][1]},
-            "trajectory": [[round(float(x), 2), round(float(y), 2)] for x, y in target_traj],
-        },
-    }
+# ----------------------------------------------------------------------------------------------
+# Stage 5: plan
 
-    # --- labels: every number behind the target --------------------------------------------
-    all_local, all_yaw = to_local_frame(fut.actor_xy[:, wp], fut.actor_yaw[:, wp], origin, heading)
+
+def plan_stage(tree: TreeOutcome) -> ActionPlanning:
+    """The selected leaf's meta-action; the expert's future when it is safe, else the leaf's rollout."""
+    s, lo = LEAF_ORDER[tree.chosen]
+    traj = tree.expert_wp if tree.target_source == "expert" else tree.leaf_wp[tree.chosen]
+    return ActionPlanning(meta_action=MetaAction(short=s, long=lo), trajectory=[(float(x), float(y)) for x, y in traj])
+
+
+# ----------------------------------------------------------------------------------------------
+# The window
+
+
+def label_windows(items: Sequence[tuple[Scenario, int]], cfg: LabellerConfig) -> list[tuple[dict[str, Any], dict[str, Any]]]:
+    """Targets (``full`` variant, validated by :class:`CCoTTarget`, as dicts) and labels of many windows.
+
+    Each window is labelled on its own; only the work is shared: in rollout mode the followers'
+    search, IDM and contact tests of all the windows run as one vectorised pass.
+
+    Args:
+        items: ``(scenario, analysis frame index)`` pairs.
+    """
+    facts = [window_facts(sc, i, cfg) for sc, i in items]
+    egos = [_ego_rollouts(w, cfg) for w in facts]
+    contacts: list[RolloutOutcomes | None] = [None] * len(facts)
+    if cfg.mode == "rollout" and facts:
+        contacts = list(rollout_outcomes([_window_rollouts(w, e) for w, e in zip(facts, egos, strict=True)], cfg))
+    out = []
+    for w, ego, c in zip(facts, egos, contacts, strict=True):
+        ttc_now = current_ttc(w, cfg)
+        risk = risk_stage(ttc_now, w.pre_impact, cfg)
+        tree = counterfactual_stage(w, ego, c, cfg)
+        critical_objects, _, reason = critical_stage(w, ttc_now, cfg, tree.reach_m + float(w.ego_size[0]))
+        target = CCoTTarget(scene_description=scene_stage(w.scenario.meta), critical_objects=critical_objects,
+                            risk_estimation=risk, counterfactual_reasoning=tree.leaves, action_planning=plan_stage(tree))
+        out.append((target.model_dump(mode="json"), _labels(w, ttc_now, tree, critical_objects, reason, cfg)))
+    return out
+
+
+def label_window(scenario: Scenario, index: int, cfg: LabellerConfig) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Target and labels of the window ending at frame ``index`` (see :func:`label_windows`)."""
+    return label_windows([(scenario, index)], cfg)[0]
+
+
+def _labels(w: WindowFacts, ttc_now: np.ndarray, tree: TreeOutcome, critical_objects: list[CriticalObject],
+            reason: str | None, cfg: LabellerConfig) -> dict[str, Any]:
+    """Every number behind the target (docs/records.md lists the keys); 4 decimals, ``null`` for none."""
+    scenario, fut, acts, index = w.scenario, w.fut, w.scenario.actors, w.index
     hist = cfg.window.frames(cfg.window.history_s)
     ego_hist, _ = to_local_frame(scenario.ego.xyz[index - hist: index + 1, :2], scenario.ego.yaw[index - hist: index + 1],
-                                 origin, heading)
-    labels = {
+                                 w.origin, w.heading)
+    a_xy, a_yaw = to_local_frame(fut.actor_xy, fut.actor_yaw, w.origin, w.heading)  # every actor of the window
+    a_pose = np.concatenate([a_xy, a_yaw[..., None]], axis=-1)  # (N_fut, K+1, 3)
+    dist_now = np.linalg.norm(a_xy[w.counted, 0], axis=-1)
+    current_min = float(min_ttc(ttc_now[None])[0])
+    c = tree.contacts
+    # Rollout blocks stay numpy arrays (rounded, NaN where an actor is not yet seen): the records
+    # writer (ccot.jsonl) serialises them as nested lists with null.
+    ego_roll = c.ego if c is not None else np.round(tree.ego_local[:, 1:], 4)  # rounded: what the contact test used
+    rollouts = np.round(a_pose[:, 1:], 4)  # log replay of every actor (== c.actors for the counted ones)
+    poses = _nested(a_pose[:, w.wp])
+    ids = acts.ids[fut.actor_index].tolist()
+    differs = c.reactive_differs() if c is not None else None
+    follower_ids = {int(acts.ids[w.ai[f]]) for f in c.followers} if c is not None else set()
+
+    def reactive(r: int) -> list[dict[str, Any]]:
+        if c is None or not c.followers.size:
+            return []
+        return [{"id": int(acts.ids[w.ai[f]]), "rollout": c.reactive[r, j]}
+                for j, f in enumerate(c.followers) if differs[r, j]]
+
+    def contact_id(r: int) -> int | None:
+        return int(acts.ids[w.ai[c.contact_actor[r]]]) if c is not None and c.contact_actor[r] >= 0 else None
+
+    wp_lists = np.round(tree.leaf_wp, 4).tolist()
+    heading_lists = np.round(tree.leaf_wp_yaw, 4).tolist()
+    leaves = []
+    for j, (s, lo) in enumerate(LEAF_ORDER):
+        leaf = {"short": s, "long": lo, "min_ttc_s": _r(tree.leaf_min[j]), "safe": bool(tree.leaf_safe[j]),
+                "waypoints": wp_lists[j], "headings": heading_lists[j], "mean_l2_to_expert_m": _r(tree.mean_l2[j]),
+                "rollout": ego_roll[j], "reactive": reactive(j)}
+        if c is not None:
+            leaf["first_contact_actor_id"] = contact_id(j)
+        if tree.safe_log_replay is not None:
+            leaf["safe_log_replay"] = bool(tree.safe_log_replay[j])
+        leaves.append(leaf)
+    now = np.flatnonzero(w.a_now)
+    sizes = np.round(acts.sizes[fut.actor_index, :2], 4).tolist()
+    a_speed = np.linalg.norm(fut.actor_velocity, axis=-1)  # (N_fut, K+1)
+    state_t = np.round(np.concatenate([a_pose[:, 0], a_speed[:, :1]], axis=-1), 4)
+    known_t = fut.present_at_t.tolist()
+    state_lists = state_t.tolist()
+    extrapolated = fut.actor_extrapolated[:, w.wp].tolist()
+    labels: dict[str, Any] = {
         "labeller_version": LABELLER_VERSION,
+        "safety": cfg.safety_block(),
         "prompt_params": cfg.prompt_params(),
         "dt_s": DT_S,
         "ttc_horizon_s": cfg.ttc.horizon_s,
@@ -212,47 +533,53 @@ def label_window(scenario: Scenario, index: int, cfg: LabellerConfig) -> tuple[d
         "v_max_mps": cfg.tree.v_max_mps,
         "accel_mps2": dict(cfg.tree.accel_mps2),
         "short_term_s": cfg.tree.short_term_s,
-        "waypoint_times_s": [round(float(k * DT_S), 2) for k in wp],
+        "waypoint_times_s": [round(float(k * DT_S), 2) for k in w.wp],
         "collision_frame": scenario.collision_frame,
-        "pre_impact": bool(pre_impact),
-        "ego_speed_mps": _r(v0),
-        "ego_size_m": [round(float(v), 4) for v in scenario.ego.size],
-        "ego_history": [[_r(x), _r(y)] for x, y in ego_hist],
+        "time_to_impact_s": None if scenario.collision_frame is None else round((scenario.collision_frame - w.frame) * DT_S, 2),
+        "pre_impact": w.pre_impact,
+        "ego_speed_mps": _r(float(np.linalg.norm(fut.ego_velocity[0]))),
+        "ego_size_m": np.round(scenario.ego.size, 4).tolist(),
+        "ego_history": np.round(ego_hist, 4).tolist(),
         "current_min_ttc_s": _r(current_min),
         "actor_ttc": [
-            {"id": int(acts.ids[ai[j]]), "category": acts.categories[ai[j]], "ttc_s": _r(ttc_now[j]),
+            {"id": int(acts.ids[w.ai[j]]), "category": acts.categories[w.ai[j]], "ttc_s": _r(ttc_now[j]),
              "distance_m": _r(dist_now[j])}
-            for j in range(ai.size)
+            for j in now
         ],
-        "critical_object": None if critical is None else {"id": critical_objects[0]["id"], "reason": reason},
-        "expert_future": [[_r(x), _r(y)] for x, y in expert_wp],
-        "expert_min_ttc_s": _r(expert_min),
-        "expert_safe": bool(expert_safe),
-        "leaves": [
-            {"short": s, "long": lo, "min_ttc_s": _r(leaf_min[j]), "safe": bool(leaf_safe[j]),
-             "waypoints": [[_r(x), _r(y)] for x, y in leaf_wp[j]],
-             "headings": [_r(h) for h in leaf_wp_yaw[j]],
-             "mean_l2_to_expert_m": _r(mean_l2[j])}
-            for j, (s, lo) in enumerate(LEAF_ORDER)
-        ],
-        "selected_leaf": {"short": LEAF_ORDER[chosen][0], "long": LEAF_ORDER[chosen][1]},
-        "target_source": "expert" if expert_safe else "leaf",
+        "critical_object": {"id": critical_objects[0].id, "reason": reason} if critical_objects else None,
+        "expert_future": np.round(tree.expert_wp, 4).tolist(),
+        "expert_min_ttc_s": _r(tree.expert_min),
+        "expert_safe": tree.expert_safe,
+        "expert_rollout": ego_roll[-1],
+        "expert_reactive": reactive(len(LEAF_ORDER)),
+        "leaves": leaves,
+        "selected_leaf": {"short": LEAF_ORDER[tree.chosen][0], "long": LEAF_ORDER[tree.chosen][1]},
+        "target_source": tree.target_source,
         "future_steps_recorded": fut.ego_recorded_steps,
-        "future_steps_extrapolated": k_max - fut.ego_recorded_steps,
+        "future_steps_extrapolated": w.k - fut.ego_recorded_steps,
         "actors_future": [
-            {"id": int(acts.ids[i]), "category": acts.categories[i], "is_static": bool(acts.is_static[i]),
-             "size_m": [round(float(acts.sizes[i, 0]), 4), round(float(acts.sizes[i, 1]), 4)],
-             "poses": [[_r(x), _r(y), _r(h)] for (x, y), h in zip(all_local[n], all_yaw[n], strict=True)],
-             "extrapolated": [bool(e) for e in fut.actor_extrapolated[n, wp]]}
-            for n, i in enumerate(fut.actor_index)
+            {"id": ids[n], "category": acts.categories[i], "is_static": bool(acts.is_static[i]), "size_m": sizes[n],
+             "poses": poses[n], "extrapolated": extrapolated[n], "counted": bool(w.counted[n]),
+             "follower": ids[n] in follower_ids, "state_t": state_lists[n] if known_t[n] else None,
+             "rollout": rollouts[n], **({"speeds": np.round(a_speed[n], 4)} if ids[n] in follower_ids else {})}
+            for n, i in enumerate(fut.actor_index.tolist())
         ],
     }
-    return target, labels
+    if c is not None:
+        labels["expert_first_contact_actor_id"] = contact_id(len(LEAF_ORDER))
+    if tree.safe_log_replay is not None:
+        labels["expert_safe_log_replay"] = bool(tree.safe_log_replay[-1])
+    return labels
 
 
-_ROLE_OF_AGENT = {
-    "ego_vehicle": "ego",
-    "ego_vehicle_behind": "ego_behind",
-    "other_vehicle": "other",
-    "other_vehicle_behind": "other_behind",
-}
+def _nested(arr: np.ndarray, nd: int = 4) -> list:
+    """(N, ..., 3) -> rounded nested lists, each all-NaN row (an actor not yet seen) as ``null`` entries."""
+    out = np.round(arr, nd)
+    if not np.isnan(out).any():
+        return out.tolist()
+    lists = out.tolist()
+    for n in np.flatnonzero(np.isnan(out).reshape(out.shape[0], -1).any(axis=1)):
+        lists[n] = [[None if v != v else v for v in row] for row in lists[n]]  # v != v: NaN
+    return lists
+
+

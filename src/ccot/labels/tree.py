@@ -2,32 +2,36 @@
 
 A leaf applies its short-term acceleration over [t, t + short_term_s] and its long-term one over
 [t + short_term_s, t + T_p]; speed is clamped to [0, v_max]; the ego keeps to its own recorded
-path (extended along its last heading). Selection picks the least intervention among Safe leaves.
+path (extended along its last heading, :func:`ccot.geometry.follow_path`). Selection picks the
+least intervention among Safe leaves, or the least bad leaf when none is Safe.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 import numpy.typing as npt
+from pydantic import Field
+from pydantic.dataclasses import dataclass as pydantic_dataclass
 
-from ccot.labels.schema import LEAF_ORDER
+from ccot.config import STRICT_CONFIG, validate_config
+from ccot.constants import LEAF_ACCEL_MPS2, SHORT_TERM_S
+from ccot.labels.schema import ACTIONS, LEAF_ORDER
 
 
-@dataclass(frozen=True)
+@pydantic_dataclass(frozen=True, config=STRICT_CONFIG)
 class TreeConfig:
-    short_term_s: float = 1.0  # [s] T_s
-    accel_mps2: dict[str, float] = field(default_factory=lambda: {"acc": 2.0, "main": 0.0, "dec": -2.0})  # [m/s^2]
-    v_max_mps: float = 30.0  # [m/s] speed clamp of the rollouts
-    first_ttc_step: int = 1  # leaf min TTC over rollout steps first_ttc_step ... K (step 0 is t, shared by all leaves)
+    short_term_s: float = Field(SHORT_TERM_S, gt=0)  # [s] T_s
+    accel_mps2: dict[str, float] = Field(default_factory=lambda: dict(LEAF_ACCEL_MPS2))  # [m/s^2] acc / main / dec
+    v_max_mps: float = Field(30.0, gt=0)  # [m/s] speed clamp of the rollouts
+    first_ttc_step: int = Field(1, ge=0)  # labeller=cv_ttc: leaf min TTC over rollout steps first_ttc_step ... K
+
+    def __post_init__(self) -> None:
+        if set(self.accel_mps2) != set(ACTIONS):
+            raise ValueError(f"labeller.tree.accel_mps2 must give exactly {ACTIONS}, got {sorted(self.accel_mps2)}")
 
     @classmethod
     def from_cfg(cls, cfg) -> TreeConfig:
-        kw = {k: cfg[k] for k in cls.__dataclass_fields__ if k in cfg}
-        if "accel_mps2" in kw:
-            kw["accel_mps2"] = {k: float(v) for k, v in dict(kw["accel_mps2"]).items()}
-        return cls(**kw)
+        return validate_config(cfg, cls, "labeller.tree.")
 
     def leaf_accels(self) -> npt.NDArray[np.float64]:
         """(9, 2) short- and long-term accelerations in LEAF_ORDER."""
@@ -70,33 +74,6 @@ def _clamped_distance(v0, a, t, lo: float, hi: float):
     return v0 * t_lin + 0.5 * a * t_lin**2 + bound * (t - t_lin)
 
 
-def follow_path(
-    path_xy: npt.NDArray[np.float64], path_yaw: npt.NDArray[np.float64], distance: npt.NDArray[np.float64]
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """Positions and yaws at arc lengths ``distance`` along a recorded path, extended straight.
-
-    Args:
-        path_xy: (P, 2) recorded positions from t onward; path_yaw: (P,) their yaws.
-        distance: (...) arc lengths from the first point [m].
-
-    Returns:
-        (xy (..., 2), yaw (...)). Beyond the recorded path the ego continues along the last yaw.
-    """
-    seg = np.linalg.norm(np.diff(path_xy, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    # Drop near-duplicate points (a stopped vehicle) so the arc-length axis strictly increases.
-    keep = np.concatenate([[True], np.diff(np.floor(s / 0.01)) > 0])
-    s, xy, yaw = s[keep], path_xy[keep], np.unwrap(path_yaw[keep])
-    d = np.asarray(distance, dtype=np.float64)
-    out_x = np.interp(d, s, xy[:, 0])
-    out_y = np.interp(d, s, xy[:, 1])
-    out_yaw = np.interp(d, s, yaw)
-    beyond = np.maximum(d - s[-1], 0.0)
-    out_x = out_x + beyond * np.cos(yaw[-1])
-    out_y = out_y + beyond * np.sin(yaw[-1])
-    return np.stack([out_x, out_y], axis=-1), out_yaw
-
-
 def select_leaf(
     min_ttc: npt.NDArray[np.float64],
     safe: npt.NDArray[np.bool_],
@@ -106,8 +83,9 @@ def select_leaf(
     """Index (in LEAF_ORDER) of the selected leaf.
 
     Among Safe leaves: the smallest mean L2 to the expert's recorded future (least intervention),
-    ties to the larger min TTC, then to less acceleration. With no Safe leaf: the largest min
-    TTC, ties to more braking. Ties compare values rounded to 1e-6.
+    ties to the larger min TTC, then to less acceleration. With no Safe leaf, the least bad one:
+    the largest min TTC (with rollout contact: the latest first contact), ties to more braking.
+    Ties compare values rounded to 1e-6.
     """
     acc = cfg.leaf_accels()
     total_acc = acc.sum(axis=1)

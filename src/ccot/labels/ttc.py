@@ -7,19 +7,21 @@ they overlap now), infinity if they never do within the horizon.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import numpy.typing as npt
+from pydantic import Field
+from pydantic.dataclasses import dataclass as pydantic_dataclass
 
+from ccot.config import STRICT_CONFIG, validate_config
+from ccot.constants import DT_S, HORIZON_S
 from ccot.geometry import boxes_overlap
 
 
-@dataclass(frozen=True)
+@pydantic_dataclass(frozen=True, config=STRICT_CONFIG)
 class TTCConfig:
-    horizon_s: float = 3.0  # [s] look-ahead of one TTC evaluation
-    dt_s: float = 0.1  # [s] step of the constant-velocity projection
-    threshold_s: float = 3.0  # [s] below this a state / leaf is Unsafe
+    horizon_s: float = Field(HORIZON_S, gt=0)  # [s] look-ahead of one TTC evaluation
+    dt_s: float = Field(DT_S, gt=0)  # [s] step of the constant-velocity projection
+    threshold_s: float = Field(3.0, gt=0)  # [s] below this a state (and, with labeller=cv_ttc, a leaf) is Unsafe
 
     @property
     def num_steps(self) -> int:
@@ -27,7 +29,7 @@ class TTCConfig:
 
     @classmethod
     def from_cfg(cls, cfg) -> TTCConfig:
-        return cls(**{k: float(cfg[k]) for k in cls.__dataclass_fields__ if k in cfg})
+        return validate_config(cfg, cls, "labeller.ttc.")
 
 
 def time_to_collision(
@@ -39,7 +41,7 @@ def time_to_collision(
     actor_yaw: npt.NDArray[np.float64],
     actor_velocity: npt.NDArray[np.float64],
     actor_size: npt.NDArray[np.float64],
-    cfg: TTCConfig = TTCConfig(),
+    cfg: TTCConfig | None = None,
 ) -> npt.NDArray[np.float64]:
     """TTC of the ego against each actor, for S independent states at once.
 
@@ -52,6 +54,7 @@ def time_to_collision(
     Returns:
         (S, N) TTC in seconds, ``inf`` where no overlap happens within the horizon.
     """
+    cfg = cfg or TTCConfig()
     ego_xy = np.asarray(ego_xy, dtype=np.float64)
     s_count, n_count = actor_xy.shape[0], actor_xy.shape[1]
     ttc = np.full((s_count, n_count), np.inf)

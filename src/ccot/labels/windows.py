@@ -13,41 +13,49 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from pydantic import Field
+from pydantic.dataclasses import dataclass as pydantic_dataclass
 
-from ccot.data.types import DT_S, FRONT_CAMERAS, VEHICLE_CLASSES, Scenario
+from ccot.config import STRICT_CONFIG, validate_config
+from ccot.constants import DT_S, HISTORY_S, HORIZON_S
+from ccot.data.types import CAMERAS, FRONT_CAMERAS, VEHICLE_CLASSES, Scenario
 from ccot.geometry import to_local_frame
 from ccot.labels.inputs import ActorHistory, CameraImage, WindowInput
 
 
-@dataclass(frozen=True)
+@pydantic_dataclass(frozen=True, config=STRICT_CONFIG)
 class WindowConfig:
     """Sliding-window sampling, in seconds (paper defaults)."""
 
-    history_s: float = 1.5  # [s] T_h: 16 samples at 10 Hz, t-1.5 ... t
-    future_s: float = 3.0  # [s] T_p
-    camera_period_s: float = 0.5  # [s] front cameras at 2 Hz: t-1.5, t-1.0, t-0.5, t
-    stride_s: float = 1.0  # [s] between consecutive analysis frames
-    normal_skip_s: float = 2.0  # [s] spawn transient skipped before the first history sample of a normal scene
-    accident_lead_s: float = 0.5  # [s] the last accident window ends this long before the impact
-    max_windows_normal: int = 5  # per scenario and agent
-    max_windows_accident: int = 3  # per scenario and agent
-    history_radius_m: float = 30.0  # [m] vehicles shown in the prompt: within this distance at t
+    history_s: float = Field(HISTORY_S, gt=0)  # [s] T_h: 16 samples at 10 Hz, t-1.5 ... t
+    future_s: float = Field(HORIZON_S, gt=0)  # [s] T_p
+    camera_period_s: float = Field(0.5, gt=0)  # [s] front cameras at 2 Hz: t-1.5, t-1.0, t-0.5, t
+    stride_s: float = Field(1.0, gt=0)  # [s] between consecutive analysis frames
+    normal_skip_s: float = Field(2.0, ge=0)  # [s] spawn transient skipped before the first history sample of a normal scene
+    accident_lead_s: float = Field(0.5, ge=0)  # [s] the last accident window ends this long before the impact
+    max_windows_normal: int = Field(5, ge=0)  # per scenario and agent
+    max_windows_accident: int = Field(3, ge=0)  # per scenario and agent
+    history_radius_m: float = Field(30.0, gt=0)  # [m] vehicles shown in the prompt: within this distance at t
     cameras: tuple[str, ...] = FRONT_CAMERAS
 
+    def __post_init__(self) -> None:
+        for name in ("history_s", "future_s", "camera_period_s", "stride_s", "normal_skip_s", "accident_lead_s"):
+            self.frames(getattr(self, name), f"labeller.window.{name}")
+        unknown = sorted(set(self.cameras) - set(CAMERAS))
+        if unknown:
+            raise ValueError(f"labeller.window.cameras: unknown cameras {unknown}; expected a subset of {CAMERAS}")
+
     @staticmethod
-    def frames(seconds: float) -> int:
+    def frames(seconds: float, what: str = "a duration") -> int:
         """Seconds -> whole 10 Hz frames (the one conversion)."""
         n = round(seconds / DT_S)
         if abs(n * DT_S - seconds) > 1e-6:
-            raise ValueError(f"{seconds} s is not a whole number of 0.1 s frames")
+            raise ValueError(f"{what}={seconds} s is not a whole number of {DT_S} s frames")
         return int(n)
 
     @classmethod
     def from_cfg(cls, cfg) -> WindowConfig:
-        kw = {k: cfg[k] for k in cls.__dataclass_fields__ if k in cfg}
-        if "cameras" in kw:
-            kw["cameras"] = tuple(kw["cameras"])
-        return cls(**kw)
+        return validate_config(cfg, cls, "labeller.window.")
 
 
 def analysis_frames(scenario: Scenario, cfg: WindowConfig) -> tuple[list[int], Counter]:
@@ -125,7 +133,7 @@ def window_input(history: History, cfg: WindowConfig) -> WindowInput:
     hist = cfg.frames(cfg.history_s)
     idx = np.arange(t - hist, t + 1)
     origin, heading = history.ego_xy[t], float(history.ego_yaw[t])
-    ego_local, _ = to_local_frame(history.ego_xy[idx], history.ego_yaw[idx], origin, heading)
+    ego_local, ego_yaw_local = to_local_frame(history.ego_xy[idx], history.ego_yaw[idx], origin, heading)
     actors = []
     for n in range(history.actor_ids.size):
         if not history.actor_present[n, t] or history.actor_categories[n] not in VEHICLE_CLASSES:
@@ -148,7 +156,8 @@ def window_input(history: History, cfg: WindowConfig) -> WindowInput:
         frame=history.frame,
         history_times_s=np.round((idx - t) * DT_S, 3),
         ego_xy=ego_local,
-        ego_speed_mps=float(history.ego_speed[t]),
+        ego_yaw=ego_yaw_local,
+        ego_speed=history.ego_speed[idx].copy(),
         actors=tuple(actors),
         images=images,
     )
@@ -160,7 +169,11 @@ def window_input(history: History, cfg: WindowConfig) -> WindowInput:
 
 @dataclass(frozen=True)
 class FutureStates:
-    """States at t, t+0.1, ..., t+T_p (K+1 steps), world frame; recorded where possible, else extended."""
+    """States at t, t+0.1, ..., t+T_p (K+1 steps), world frame; recorded where possible, else extended.
+
+    Actor arrays hold the actors present at t, and with ``future_actors`` also those that first
+    appear later within the horizon (NaN before they appear: nothing is known of them then).
+    """
 
     ego_xy: npt.NDArray[np.float64]  # (K+1, 2)
     ego_yaw: npt.NDArray[np.float64]  # (K+1,)
@@ -168,16 +181,26 @@ class FutureStates:
     ego_recorded_steps: int  # future steps (of K) taken from the recording
     path_xy: npt.NDArray[np.float64]  # (P, 2) the ego's recorded path from t to the end of the recording
     path_yaw: npt.NDArray[np.float64]  # (P,)
-    actor_index: npt.NDArray[np.int64]  # (N,) indices into scenario.actors of the actors present at t
-    actor_xy: npt.NDArray[np.float64]  # (N, K+1, 2)
+    actor_index: npt.NDArray[np.int64]  # (N,) indices into scenario.actors
+    actor_xy: npt.NDArray[np.float64]  # (N, K+1, 2) NaN before an actor first appears
     actor_yaw: npt.NDArray[np.float64]  # (N, K+1)
     actor_velocity: npt.NDArray[np.float64]  # (N, K+1, 2)
-    actor_extrapolated: npt.NDArray[np.bool_]  # (N, K+1)
+    actor_extrapolated: npt.NDArray[np.bool_]  # (N, K+1) extended at constant velocity after its last record
+    actor_known: npt.NDArray[np.bool_]  # (N, K+1) False before the actor first appears
+
+    @property
+    def present_at_t(self) -> npt.NDArray[np.bool_]:
+        """(N,) which actors are present at t itself."""
+        return self.actor_known[:, 0]
 
 
-def future_states(scenario: Scenario, index: int, cfg: WindowConfig) -> FutureStates:
+def future_states(scenario: Scenario, index: int, cfg: WindowConfig, future_actors: bool = False) -> FutureStates:
     """Ego and actor states over the horizon; past a recording's end or an actor's disappearance
-    the ego continues along its last heading at its last speed and actors at constant velocity."""
+    the ego continues along its last heading at its last speed and actors at constant velocity.
+
+    Args:
+        future_actors: also include actors absent at t that appear within the horizon.
+    """
     k_max = cfg.frames(cfg.future_s)
     last = scenario.num_frames - 1
     steps = np.arange(k_max + 1)
@@ -191,22 +214,31 @@ def future_states(scenario: Scenario, index: int, cfg: WindowConfig) -> FutureSt
     ego_yaw = ego.yaw[rec]
 
     acts = scenario.actors
-    present_t = np.flatnonzero(acts.present[:, index]) if len(acts) else np.zeros(0, dtype=np.int64)
-    pres = acts.present[present_t][:, rec] & (frames <= last)[None, :]  # (N, K+1)
-    # An actor is recorded until its first absence after t; from then on it is extrapolated.
-    run = np.cumprod(pres, axis=1).astype(bool)
-    last_rec = run.sum(axis=1) - 1  # (N,) steps since t of the last recorded state (>= 0)
+    if not len(acts):
+        chosen = np.zeros(0, dtype=np.int64)
+    elif future_actors:
+        chosen = np.flatnonzero(acts.present[:, index : index + k_max + 1].any(axis=1))
+    else:
+        chosen = np.flatnonzero(acts.present[:, index])
+    pres = acts.present[chosen][:, rec] & (frames <= last)[None, :]  # (N, K+1)
+    # Known from its first appearance; recorded until its first absence after that, then extrapolated.
+    known = np.logical_or.accumulate(pres, axis=1)
+    gone = np.logical_or.accumulate(known & ~pres, axis=1)
+    run = known & ~gone
+    first = np.argmax(known, axis=1)
+    last_rec = first + run.sum(axis=1) - 1  # (N,) step of the last recorded state
     src = index + last_rec
-    base_xy = acts.xyz[present_t, src, :2]
-    base_v = acts.velocity[present_t, src]
-    base_yaw = acts.yaw[present_t, src]
+    base_xy = acts.xyz[chosen, src, :2]
+    base_v = acts.velocity[chosen, src]
+    base_yaw = acts.yaw[chosen, src]
     dt_over = np.maximum(steps[None, :] - last_rec[:, None], 0) * DT_S
     rec_idx = np.minimum(index + steps[None, :], last)
-    rec_xy = acts.xyz[present_t[:, None], rec_idx, :2]
+    rec_xy = acts.xyz[chosen[:, None], rec_idx, :2]
     extrap_xy = base_xy[:, None, :] + dt_over[..., None] * base_v[:, None, :]
-    actor_xy = np.where(run[..., None], rec_xy, extrap_xy)
-    actor_v = np.where(run[..., None], acts.velocity[present_t[:, None], rec_idx], base_v[:, None, :])
-    actor_yaw = np.where(run, acts.yaw[present_t[:, None], rec_idx], base_yaw[:, None])
+    actor_xy = np.where(run[..., None], rec_xy, np.where(known[..., None], extrap_xy, np.nan))
+    actor_v = np.where(run[..., None], acts.velocity[chosen[:, None], rec_idx],
+                       np.where(known[..., None], base_v[:, None, :], np.nan))
+    actor_yaw = np.where(run, acts.yaw[chosen[:, None], rec_idx], np.where(known, base_yaw[:, None], np.nan))
     return FutureStates(
         ego_xy=ego_xy,
         ego_yaw=ego_yaw,
@@ -214,9 +246,10 @@ def future_states(scenario: Scenario, index: int, cfg: WindowConfig) -> FutureSt
         ego_recorded_steps=int(min(k_max, last - index)),
         path_xy=ego.xyz[index:, :2],
         path_yaw=ego.yaw[index:],
-        actor_index=present_t.astype(np.int64),
+        actor_index=chosen.astype(np.int64),
         actor_xy=actor_xy,
         actor_yaw=actor_yaw,
         actor_velocity=actor_v,
-        actor_extrapolated=~run,
+        actor_extrapolated=known & gone,
+        actor_known=known,
     )

@@ -1,7 +1,12 @@
-# The C-CoT labeller with the paper's values (section III-C/D). Units in the comments.
+# The paper-literal C-CoT labeller (section III-C/D), as ccot labelled before rollout contact:
+# a leaf is Unsafe when a constant-velocity TTC started from any state of its rollout is below
+# 3 s; other actors replay their log; the critical object falls back to the nearest actor.
+#   ccot build labeller=cv_ttc data_root=DIR out_dir=OUT
+# Every key is validated (ccot.labels.labeller.LabellerConfig); units in the comments.
+mode: cv_ttc                # rollout | cv_ttc: how a counterfactual leaf is judged
 window:
-  history_s: 1.5            # [s] T_h: ego/vehicle states at 10 Hz, 16 samples t-1.5 ... t
-  future_s: 3.0             # [s] T_p: planning horizon
+  history_s: ${ccot:HISTORY_S}   # [s] T_h: ego/vehicle states at 10 Hz, 16 samples t-1.5 ... t
+  future_s: ${ccot:HORIZON_S}    # [s] T_p: planning horizon
   camera_period_s: 0.5      # [s] front cameras at 2 Hz: t-1.5, t-1.0, t-0.5, t (12 images)
   stride_s: 1.0             # [s] between analysis frames of one scenario
   normal_skip_s: 2.0        # [s] spawn transient skipped before a normal scene's first history sample
@@ -11,14 +16,17 @@ window:
   history_radius_m: 30.0    # [m] vehicles whose history the prompt shows
   cameras: [Camera_FrontLeft, Camera_Front, Camera_FrontRight]
 ttc:
-  horizon_s: 3.0            # [s] constant-velocity look-ahead of one TTC evaluation
-  dt_s: 0.1                 # [s] its step
-  threshold_s: 3.0          # [s] TTC below this is Unsafe
+  horizon_s: ${ccot:HORIZON_S}   # [s] constant-velocity look-ahead of one TTC evaluation
+  dt_s: ${ccot:DT_S}        # [s] its step
+  threshold_s: 3.0          # [s] TTC below this is Unsafe (stage 3; here also stage 4)
 tree:
-  short_term_s: 1.0         # [s] T_s: short-term action over [t, t+1 s], long-term over [t+1 s, t+3 s]
-  accel_mps2: {acc: 2.0, main: 0.0, dec: -2.0}   # [m/s^2] the paper's 2 m/s^2 increments
+  short_term_s: ${ccot:SHORT_TERM_S}      # [s] T_s: short-term action over [t, t+1 s], long-term over [t+1 s, t+3 s]
+  accel_mps2: ${ccot:LEAF_ACCEL_MPS2}     # [m/s^2] {acc: 2, main: 0, dec: -2}, the paper's 2 m/s^2 increments
   v_max_mps: 30.0           # [m/s] rollout speed clamp (and >= 0: no reversing)
   first_ttc_step: 1         # leaf min TTC over rollout steps 1..30 (0.1 ... 3.0 s)
+reactive: none              # other actors replay their log
+future_actors: false        # only actors present at t take part
+critical_fallback: nearest  # no finite TTC at t: the nearest actor is critical
 pre_impact_s: 3.0           # [s] accident frames this close to the collision frame are Unsafe
 ttc_classes: [car, van, truck, cyclist, motorcycle, pedestrian]   # actors counted for TTC (props included)
 stationary_speed_mps: 0.5   # [m/s] behaviour "stationary" below this over the recorded future

@@ -1,0 +1,140 @@
+"""One policy for every stage's output folder: refuse, lock, write aside, publish.
+
+A stage writes its files through :func:`stage_output`:
+
+- a non-empty ``out_dir`` is refused unless ``overwrite=true``;
+- ``overwrite=true`` replaces only what ccot wrote there before (listed in the folder's
+  ``.ccot-outputs.json``), never anything else: a foreign file is kept, and a foreign file with
+  the name of a new output is an error that leaves the folder untouched. Files ccot wrote before
+  and does not write now (a stale ``test.jsonl``) are removed;
+- an exclusive lock (``.<name>.lock`` beside the folder) makes a second stage writing the same
+  folder at the same time fail at once, naming the holder;
+- everything is written into a temporary sibling first and moved in at the end, so an
+  interrupted stage leaves the previous outputs (or nothing), never a half-written set that
+  looks complete.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+OWNERSHIP_FILE = ".ccot-outputs.json"
+
+
+class OutputDirError(FileExistsError):
+    """An output folder that a stage may not write (the message says why and what to do)."""
+
+
+def _owned(out: Path) -> tuple[set[str], str | None]:
+    """Entries of ``out`` that ccot wrote, and the stage that wrote them."""
+    path = out / OWNERSHIP_FILE
+    if not path.is_file():
+        return set(), None
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+        return set(record["entries"]), str(record.get("stage"))
+    except (ValueError, KeyError, TypeError) as err:
+        raise OutputDirError(f"{path}: unreadable ccot ownership record ({err}); remove it or choose another out_dir") from None
+
+
+@contextlib.contextmanager
+def _lock(out: Path, stage: str) -> Iterator[None]:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    lock_path = out.parent / f".{out.name}.lock"
+    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            if err.errno not in (errno.EAGAIN, errno.EACCES):
+                raise
+            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+            raise OutputDirError(f"{out} is being written by {holder}; wait for it to finish or choose another out_dir") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"ccot {stage} (pid {os.getpid()})".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
+
+
+def _check(out: Path, overwrite: bool) -> set[str]:
+    """The entries a new run may replace; raises when the folder may not be written."""
+    if out.exists() and not out.is_dir():
+        raise OutputDirError(f"out_dir {out} exists and is not a folder")
+    if not out.is_dir() or not any(out.iterdir()):
+        return set()
+    if not overwrite:
+        raise OutputDirError(f"out_dir {out} is not empty; pass overwrite=true to replace what ccot wrote there, "
+                             "or choose another out_dir")
+    owned, _ = _owned(out)
+    return owned
+
+
+@contextlib.contextmanager
+def stage_output(out_dir: str | Path, *, overwrite: bool, stage: str) -> Iterator[Path]:
+    """Write a stage's outputs into a temporary folder and publish them into ``out_dir`` at the end.
+
+    Args:
+        out_dir: the stage's output folder.
+        overwrite: allow a non-empty ``out_dir`` (only ccot's own previous outputs are replaced).
+        stage: the stage's name, recorded in ``.ccot-outputs.json`` and in the lock.
+
+    Yields:
+        The temporary folder to write into (a sibling of ``out_dir``, removed afterwards). Nothing
+        reaches ``out_dir`` if the body raises.
+
+    Raises:
+        OutputDirError: ``out_dir`` is not empty and ``overwrite`` is false, another stage is
+            writing it, or a new output would replace a file ccot did not write.
+    """
+    if not isinstance(overwrite, bool):
+        raise TypeError(f"overwrite must be a bool, got {overwrite!r}")
+    out = Path(out_dir).expanduser()
+    with _lock(out, stage):
+        replaceable = _check(out, overwrite)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; the published folder should not be
+        try:
+            yield tmp
+            _publish(tmp, out, replaceable, stage)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _publish(tmp: Path, out: Path, replaceable: set[str], stage: str) -> None:
+    new = sorted(p.name for p in tmp.iterdir())
+    (tmp / OWNERSHIP_FILE).write_text(json.dumps({"stage": stage, "entries": new}, indent=1) + "\n", encoding="utf-8")
+    if not out.exists() or (out.is_dir() and not any(out.iterdir())):
+        if out.exists():
+            out.rmdir()
+        os.replace(tmp, out)  # one rename: the outputs appear all at once
+        return
+    clash = [n for n in new if (out / n).exists() and n not in replaceable]
+    if clash:
+        raise OutputDirError(f"out_dir {out} holds {clash} that ccot did not write; remove them or choose another "
+                             "out_dir (nothing was changed)")
+    for name in sorted(replaceable - set(new)):  # written by an earlier run, not by this one: stale
+        _remove(out / name)
+    for name in new:
+        target = out / name
+        if target.is_dir() and not target.is_symlink():
+            _remove(target)
+        os.replace(tmp / name, target)
+    os.replace(tmp / OWNERSHIP_FILE, out / OWNERSHIP_FILE)  # last: the record of a complete publish
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
