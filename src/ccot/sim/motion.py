@@ -4,7 +4,8 @@ A :class:`SpeedProfile` is a list of knots ``(t_i, s_i, v_i)``; between knots th
 half-cosine from ``v_i`` to ``v_{i+1}``, so the acceleration is continuous (zero at every knot) and
 peaks at ``pi * |dv| / (2 T)``. Positions are the exact integral. Before the first knot and after
 the last one the speed is constant. A :class:`Trajectory` puts a profile on a path with a time
-shift and an arc-length offset (how followers and time-shifted spawns are made).
+shift and an arc-length offset (how time-shifted spawns are made). A :class:`SampledTrajectory`
+is a motion given at every 0.1 s frame (the IDM followers of :func:`idm_follower`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ccot.constants import DT_S
+from ccot.idm import IDMParams, follow_leaders
 from ccot.sim.road import Path
 
 
@@ -154,3 +157,53 @@ class Trajectory:
 
     def time_at(self, s_target: float) -> float:
         return self.profile.time_at(s_target - self.s_offset) - self.time_shift
+
+
+@dataclass(frozen=True)
+class SampledTrajectory:
+    """A motion along a path sampled every ``dt`` from t = 0; linear between samples, constant
+    speed before the first and after the last (the same interface as :class:`Trajectory`)."""
+
+    path: Path
+    s: np.ndarray  # (K,) [m] arc length at t = 0, dt, 2 dt, ...
+    v: np.ndarray  # (K,) [m/s]
+    dt: float = DT_S
+
+    def state(self, t: np.ndarray) -> dict[str, np.ndarray]:
+        """Kinematic state at times ``t``: x, y, heading, speed, accel, s (right-handed world)."""
+        t = np.asarray(t, dtype=np.float64)
+        grid = np.arange(self.s.size) * self.dt
+        s = np.interp(t, grid, self.s)
+        s = np.where(t < 0, self.s[0] + self.v[0] * t, s)
+        s = np.where(t > grid[-1], self.s[-1] + self.v[-1] * (t - grid[-1]), s)
+        v = np.interp(t, grid, self.v)
+        acc = np.interp(t, grid[:-1] + self.dt / 2, np.diff(self.v) / self.dt) if self.s.size > 1 else np.zeros_like(t)
+        x, y, h = self.path.pose(s)
+        return {"x": x, "y": y, "heading": h, "speed": v, "accel": acc, "s": s}
+
+    def time_at(self, s_target: float) -> float:
+        if s_target <= self.s[0] or s_target > self.s[-1]:
+            raise Infeasible(f"arc length {s_target:.1f} outside the sampled motion {self.s[0]:.1f}..{self.s[-1]:.1f}")
+        return float(np.interp(s_target, self.s, np.arange(self.s.size) * self.dt))
+
+
+def idm_follower(lead: Trajectory | SampledTrajectory, lead_length: float, own_length: float, frames: int,
+                 desired_speed: float, extra_gap_m: float, p: IDMParams | None = None) -> SampledTrajectory:
+    """A vehicle following ``lead`` along the same path with IDM (:mod:`ccot.idm`), like a driver.
+
+    It starts at the leader's speed, its bumper ``extra_gap_m`` behind IDM's desired gap
+    ``s0 + v T``, and keeps a desired speed of ``desired_speed``; it reacts to the leader's speed
+    changes (a leader that brakes for a junction makes it brake too) instead of replaying them.
+
+    Args:
+        frames: samples (every DT_S from t = 0) to integrate.
+    """
+    p = p or IDMParams()
+    t = np.arange(frames) * DT_S
+    st = lead.state(t)
+    half = (lead_length + own_length) / 2
+    v0 = float(st["speed"][0])
+    s0 = float(st["s"][0]) - half - (p.min_gap_m + v0 * p.headway_s + extra_gap_m)
+    s, v = follow_leaders(np.array([s0]), np.array([v0]), np.full((1, frames - 1), desired_speed), st["s"][None, :-1],
+                          st["speed"][None, :-1], np.array([half]), p)
+    return SampledTrajectory(lead.path, np.concatenate([[s0], s[0]]), np.concatenate([[v0], v[0]]))

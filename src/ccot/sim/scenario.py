@@ -17,7 +17,14 @@ import numpy as np
 from ccot.data.types import DT_S
 from ccot.geometry import boxes_overlap, to_local_frame, wrap_angle
 from ccot.sim.config import SimConfig
-from ccot.sim.motion import Infeasible, ProfileBuilder, SpeedProfile, Trajectory
+from ccot.sim.motion import (
+    Infeasible,
+    ProfileBuilder,
+    SampledTrajectory,
+    SpeedProfile,
+    Trajectory,
+    idm_follower,
+)
 from ccot.sim.road import Conflict, Junction, ManeuverPath, conflicts, spawn_side
 
 # Median box sizes over 250k DeepAccident label rows (l, w, h in m; format reference section 2).
@@ -41,7 +48,7 @@ class PlannedActor:
     role: str  # ego / ego_behind / other / other_behind / background / prop
     category: str
     size: np.ndarray  # (3,) [m] l, w, h
-    trajectory: dict[str, Trajectory | None]  # twin ("accident"/"normal") -> motion; None for props
+    trajectory: dict[str, Trajectory | SampledTrajectory | None]  # twin ("accident"/"normal") -> motion; None for props
     static_pose: tuple[float, float, float] | None = None  # (x, y, yaw) of a prop
 
     @property
@@ -247,17 +254,16 @@ class _Planner:
         delta = rng.uniform(-0.45, 0.45)
         traj_e = Trajectory(mp_e.path, prof_e, prof_e.time_at(conflict.s_ego) - t_conflict)
         traj_o = Trajectory(mp_o.path, prof_o, prof_o.time_at(conflict.s_other) - (t_conflict + delta))
-        # Followers: the same path and profile, later in time and further back.
-        follow = []
-        for lead_size, size in ((sizes[0], sizes[2]), (sizes[1], sizes[3])):
-            lag, gap = rng.uniform(0.8, 1.6), (lead_size[0] + size[0]) / 2 + rng.uniform(1.5, 4.0)
-            follow.append((lag, gap))
+        # Followers drive like people: IDM behind their leader on its path (desired speed a little
+        # above the leader's top speed, starting a little beyond IDM's desired gap).
+        follow = [(rng.uniform(1.0, 1.2), rng.uniform(0.5, 4.0)) for _ in range(2)]  # (desired / leader's top speed, extra gap m)
         n_normal = int(rng.integers(cfg.normal_frames_min, cfg.normal_frames_max + 1))
+        horizon = max(cfg.accident_frames_max, cfg.normal_frames_max) + 30
 
-        def follower(lead: Trajectory, lag_gap) -> Trajectory:
-            return Trajectory(lead.path, lead.profile, lead.time_shift - lag_gap[0], lead.s_offset - lag_gap[1])
+        def follower(lead: Trajectory, lead_size, own_size, params) -> SampledTrajectory:
+            top = float(lead.state(np.arange(horizon) * DT_S)["speed"].max())
+            return idm_follower(lead, float(lead_size[0]), float(own_size[0]), horizon, params[0] * top, params[1])
 
-        horizon = cfg.accident_frames_max + 30
         t = np.arange(horizon) * DT_S
         se, so = traj_e.state(t), traj_o.state(t)
         box_e = np.stack([se["x"], se["y"], se["heading"], np.full_like(t, sizes[0][0]), np.full_like(t, sizes[0][1])], -1)
@@ -290,9 +296,10 @@ class _Planner:
         traj_o_normal = Trajectory(mp_o.path, b.build())
 
         roles = ("ego", "other", "ego_behind", "other_behind")
+        behind_e = follower(traj_e, sizes[0], sizes[2], follow[0])  # the ego drives the same in both twins
         trajs = {
-            "accident": (traj_e, traj_o, follower(traj_e, follow[0]), follower(traj_o, follow[1])),
-            "normal": (traj_e, traj_o_normal, follower(traj_e, follow[0]), follower(traj_o_normal, follow[1])),
+            "accident": (traj_e, traj_o, behind_e, follower(traj_o, sizes[1], sizes[3], follow[1])),
+            "normal": (traj_e, traj_o_normal, behind_e, follower(traj_o_normal, sizes[1], sizes[3], follow[1])),
         }
         actors = [PlannedActor(ids[i], roles[i], classes[i], sizes[i],
                                {tw: trajs[tw][i] for tw in trajs}) for i in range(4)]
