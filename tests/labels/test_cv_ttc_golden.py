@@ -5,7 +5,7 @@ and the targets and labels the old labeller gave their windows (``cv_ttc_golden.
 by that version's code). The targets must be identical, and so must every label the old
 labeller wrote, except ``labeller_version`` and ``target_source``: the old labeller called a
 fallback target ``"leaf"`` even when no leaf was Safe; the honest name of that case is now
-``"leaf_unsafe"``.
+``"leaf_unsafe"``. Entries that gained keys (leaves, actors, ``prompt_params``) keep the old ones.
 """
 
 from __future__ import annotations
@@ -62,6 +62,8 @@ def test_cv_ttc_reproduces_the_previous_labeller(case):
             new = labels[key]
             if key in ("leaves", "actors_future"):  # the old keys of each entry; new keys were added beside them
                 new = [{k: entry[k] for k in value[0]} for entry in new] if value else new
+            if key == "prompt_params":  # gained the leaf rule the task prompt states
+                new = {k: new[k] for k in value}
             assert new == value, key
         safe_any = any(lf["safe"] for lf in labels["leaves"])
         want = "expert" if labels["expert_safe"] else ("leaf" if safe_any else "leaf_unsafe")

@@ -31,6 +31,7 @@ from ccot.constants import DT_S, NUM_WAYPOINTS, WAYPOINT_DT_S
 from ccot.data.types import CLASSES, VEHICLE_CLASSES, Scenario, ScenarioMeta
 from ccot.geometry import follow_path, path_arc_lengths, project_onto_path, to_local_frame, wrap_angle
 from ccot.idm import IDMParams
+from ccot.labels.prompt import leaf_rule
 from ccot.labels.rollout import FollowerRule, RolloutOutcomes, WindowRollouts, rollout_outcomes
 from ccot.labels.schema import (
     LEAF_ORDER,
@@ -97,13 +98,14 @@ class LabellerConfig:
         """Validate a ``labeller`` config node (errors name the key, e.g. ``labeller.window.stride_s``)."""
         return validate_config(cfg, cls, "labeller.")
 
-    def prompt_params(self) -> dict[str, float]:
-        """Numbers the task prompts quote."""
+    def prompt_params(self) -> dict[str, float | str]:
+        """Numbers (and the leaf rule) the task prompts quote."""
         return {
             "ttc_threshold": self.ttc.threshold_s,
             "horizon": self.window.future_s,
             "short_s": self.tree.short_term_s,
             "accel": abs(self.tree.accel_mps2["acc"]),
+            "leaf_rule": leaf_rule(self.mode, self.window.future_s, self.ttc.threshold_s, self.margin_m),
         }
 
     def safety_block(self) -> dict[str, Any]:

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ccot.constants import NUM_WAYPOINTS, WAYPOINT_DT_S
 from ccot.labels.inputs import WindowInput
 from ccot.labels.schema import check_variant, target_for_variant, target_to_json
 
@@ -61,14 +62,30 @@ def user_text(window: WindowInput) -> str:
     )
 
 
-def task_text(variant: str, prompt_params: dict[str, float]) -> str:
-    """The task prompt of a variant, filled with the labeller's thresholds."""
-    return load_template(f"task_{check_variant(variant)}").format(**prompt_params)
+def leaf_rule(mode: str, horizon_s: float, ttc_threshold_s: float, margin_m: float | None = None) -> str:
+    """How a counterfactual leaf is judged, in the task prompt's words (``{leaf_rule}``)."""
+    if mode == "rollout":
+        return (f"Unsafe when the ego, driving it, would come within {margin_m:g} m of a road user within "
+                f"{horizon_s:.1f} s; min_ttc_s = when that first happens, null if never")
+    return (f"Unsafe when the time to collision along it falls below {ttc_threshold_s:.1f} s; "
+            "min_ttc_s = its minimum, null if no collision is predicted")
+
+
+def task_text(variant: str, prompt_params: dict[str, float | str]) -> str:
+    """The task prompt of a variant, filled with the labeller's thresholds.
+
+    ``prompt_params`` without a ``leaf_rule`` (records of ccot 0.1) get the constant-velocity TTC
+    rule, the one those records were labelled by.
+    """
+    params = {"num_waypoints": NUM_WAYPOINTS, "waypoint_dt": WAYPOINT_DT_S, **prompt_params}
+    if "leaf_rule" not in params:
+        params["leaf_rule"] = leaf_rule("cv_ttc", float(params["horizon"]), float(params["ttc_threshold"]))
+    return load_template(f"task_{check_variant(variant)}").format(**params)
 
 
 def build_messages(
     window: WindowInput,
-    prompt_params: dict[str, float],
+    prompt_params: dict[str, float | str],
     variant: str = "full",
     target: dict[str, Any] | None = None,
 ) -> list[Message]:
