@@ -91,3 +91,82 @@ def test_refuses_non_empty_out_dir(root, tmp_path):
     (tmp_path / "x" / "keep.txt").write_text("x")
     with pytest.raises(FileExistsError, match="overwrite=true"):
         build_dataset(_cfg(root, tmp_path / "x"), progress=False)
+
+
+def test_overwrite_replaces_only_what_ccot_wrote(root, tmp_path):
+    import shutil
+
+    official = tmp_path / "official_root"
+    shutil.copytree(root, official)
+    split = {1: "train", 2: "train", 3: "val", 4: "test", 5: "test"}
+    for name in ("train", "val", "test"):
+        lines = [f"{t} {NAMES[i - 1]}" for i, s in split.items() if s == name
+                 for t in ("type1_subtype1_accident", "type1_subtype1_normal")]
+        (official / f"{name}.txt").write_text("\n".join(lines) + "\n")
+    (official / "type1_subtype2_normal").rename(tmp_path / "broken_elsewhere")  # no split line for it
+    out = tmp_path / "out"
+    build_dataset(_cfg(official, out, "split.mode=official"), progress=False)
+    assert (out / "test.jsonl").is_file()
+    (out / "notes.txt").write_text("mine")
+    build_dataset(_cfg(official, out, "overwrite=true"), progress=False)  # random split: train and val only
+    assert sorted(p.name for p in out.iterdir()) == [".ccot-outputs.json", "manifest.json", "notes.txt", "train.jsonl",
+                                                      "val.jsonl"]
+    assert (out / "notes.txt").read_text() == "mine"  # a file ccot did not write is never touched
+    assert not list(tmp_path.glob(".out.tmp-*"))
+
+
+def test_a_foreign_file_with_an_output_name_is_never_replaced(root, tmp_path):
+    from ccot.outputs import OutputDirError
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "train.jsonl").write_text("someone else's\n")
+    with pytest.raises(OutputDirError, match=r"holds \['train.jsonl'\] that ccot did not write"):
+        build_dataset(_cfg(root, out, "overwrite=true"), progress=False)
+    assert sorted(p.name for p in out.iterdir()) == ["train.jsonl"]
+
+
+def test_an_interrupted_build_leaves_nothing_that_looks_complete(root, tmp_path, monkeypatch):
+    import ccot.labels.build as build_module
+
+    def crash(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(build_module, "make_records", crash)
+    with pytest.raises(KeyboardInterrupt):
+        build_dataset(_cfg(root, tmp_path / "out"), progress=False)
+    assert not (tmp_path / "out").exists() and not list(tmp_path.glob(".out.tmp-*"))
+
+
+def test_two_builds_into_one_folder_at_once_fail_fast(root, tmp_path):
+    import fcntl
+    import os
+
+    from ccot.outputs import OutputDirError
+
+    lock = tmp_path / ".out.lock"
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    os.write(fd, b"ccot build (pid 1)")
+    try:
+        with pytest.raises(OutputDirError, match=r"being written by ccot build \(pid 1\)"):
+            build_dataset(_cfg(root, tmp_path / "out"), progress=False)
+    finally:
+        os.close(fd)
+    build_dataset(_cfg(root, tmp_path / "out"), progress=False)  # free again
+
+
+@pytest.mark.parametrize("override,match", [
+    ("overwrite=no", r"overwrite='no': Input should be a valid boolean"),
+    ("labeller.window.stride_s=0", r"labeller.window.stride_s=0: Input should be greater than 0"),
+    ("labeller.window.stride_s=0.15", r"labeller.window.stride_s=0.15 s is not a whole number of 0.1 s frames"),
+    ("labeller.reactive=sometimes", r"labeller.reactive='sometimes': Input should be 'idm' or 'none'"),
+    ("split.mode=whatever", r"split.mode='whatever': Input should be 'random' or 'official'"),
+    ("+labeller.margin=0.5", r"labeller.margin=0.5: Unexpected keyword argument"),
+])
+def test_wrong_overrides_name_the_key_and_what_is_expected(root, tmp_path, override, match):
+    from ccot.config import ConfigError
+
+    with pytest.raises(ConfigError, match=match):
+        build_dataset(_cfg(root, tmp_path / "out", override), progress=False)
+    assert not (tmp_path / "out").exists()
