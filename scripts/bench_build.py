@@ -1,10 +1,12 @@
-"""Benchmark `ccot build`: windows/s for labelling alone and for the whole build, at several sizes.
+"""Benchmark `ccot build`: windows/s of each labeller alone and of the whole build, at several sizes.
 
-    python scripts/bench_build.py [--sizes 50 100 200]
+    python scripts/bench_build.py [--sizes 50 100 200] [--seed 0]
 
-For each size: simulate that many scenarios, then time (a) the whole build (loading, labelling,
-prompt building, writing), (b) loading alone (label parsing and calibration), (c) labelling alone
-(`label_window` on already-loaded scenarios, one core), and report peak memory.
+For each size: simulate that many scenarios (ego view only), then time on one core
+(a) labelling alone (``label_windows`` on already-loaded scenarios, in the build's batches) for the
+default labeller (``labeller=rollout``: contact along each leaf's rollout, IDM followers) and the
+paper-literal one (``labeller=cv_ttc``), best of three passes, and (b) the whole default build
+(loading, labelling, prompts, writing), and report peak memory.
 """
 
 from __future__ import annotations
@@ -19,8 +21,22 @@ from pathlib import Path
 from ccot.config import compose
 from ccot.data.deepaccident import LoaderConfig, discover_scenarios, load_scenario
 from ccot.labels.build import build_dataset
-from ccot.labels.labeller import LabellerConfig, label_window
+from ccot.labels.labeller import LabellerConfig, label_windows
 from ccot.labels.windows import analysis_frames
+
+
+def labelling_rate(scenarios, labeller: str, batch: int, repeats: int = 3) -> tuple[int, float]:
+    cfg = compose("build", ["data_root=x", "out_dir=y", f"labeller={labeller}"])
+    lab = LabellerConfig.from_cfg(cfg.labeller)
+    jobs = [(sc, i) for sc in scenarios for i in analysis_frames(sc, lab.window)[0]]
+    label_windows(jobs[:8], lab)  # warm-up (imports, first allocations)
+    best = 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for k in range(0, len(jobs), batch):
+            label_windows(jobs[k : k + batch], lab)
+        best = max(best, len(jobs) / (time.perf_counter() - t0))
+    return len(jobs), best
 
 
 def bench(size: int, tmp: Path, seed: int) -> None:
@@ -28,7 +44,7 @@ def bench(size: int, tmp: Path, seed: int) -> None:
 
     root = tmp / f"sim{size}"
     simulate(compose("simulate", [f"out_dir={root}", f"num_scenarios={size}", f"seed={seed}", "progress=false",
-                                  "num_workers=2"]))
+                                  "num_workers=2", "agents=[ego_vehicle]"]))
     cfg = compose("build", [f"data_root={root}", f"out_dir={tmp / f'out{size}'}", "progress=false"])
     t0 = time.perf_counter()
     manifest = build_dataset(cfg, progress=False)
@@ -40,19 +56,13 @@ def bench(size: int, tmp: Path, seed: int) -> None:
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     windows = manifest["counts"]["total"]["windows"]
-
-    t0 = time.perf_counter()
     scenarios = [load_scenario(r, LoaderConfig()) for r in discover_scenarios(root)]
-    t_load = time.perf_counter() - t0
-    lab = LabellerConfig.from_cfg(cfg.labeller)
-    jobs = [(sc, i) for sc in scenarios for i in analysis_frames(sc, lab.window)[0]]
-    t0 = time.perf_counter()
-    for sc, i in jobs:
-        label_window(sc, i, lab)
-    t_label = time.perf_counter() - t0
-    print(f"{size:>4} scenarios  {windows:>5} windows | build {t_build:6.2f} s = {windows / t_build:6.0f} windows/s | "
-          f"loading {t_load:5.2f} s ({100 * t_load / t_build:4.1f} % of build) | labelling alone "
-          f"{len(jobs) / t_label:6.0f} windows/s | peak traced {peak / 2**20:6.1f} MiB")
+    batch = int(cfg.batch_windows)
+    n, rollout = labelling_rate(scenarios, "rollout", batch)
+    _, cv_ttc = labelling_rate(scenarios, "cv_ttc", batch)
+    print(f"{size:>4} scenarios {n:>5} windows | labelling alone: rollout {rollout:6.0f} windows/s, cv_ttc {cv_ttc:6.0f} "
+          f"windows/s | whole build {t_build:6.2f} s = {windows / t_build:5.0f} windows/s | peak traced "
+          f"{peak / 2**20:6.1f} MiB")
 
 
 def main() -> None:

@@ -29,7 +29,7 @@ from pydantic.dataclasses import dataclass as pydantic_dataclass
 from ccot.config import STRICT_CONFIG, validate_config
 from ccot.constants import DT_S, NUM_WAYPOINTS, WAYPOINT_DT_S
 from ccot.data.types import CLASSES, VEHICLE_CLASSES, Scenario, ScenarioMeta
-from ccot.geometry import follow_path, path_arc_lengths, project_onto_path, to_local_frame, wrap_angle
+from ccot.geometry import follow_path, path_arc_lengths, project_onto_paths, to_local_frame, wrap_angle
 from ccot.idm import IDMParams
 from ccot.labels.prompt import leaf_rule
 from ccot.labels.rollout import FollowerRule, RolloutOutcomes, WindowRollouts, rollout_outcomes
@@ -230,17 +230,21 @@ def risk_stage(ttc_now: np.ndarray, pre_impact: bool, cfg: LabellerConfig) -> Ri
 # Stage 2: critical object
 
 
-def _corridor_hits(w: WindowFacts, cand: np.ndarray, local_all: np.ndarray, reach_m: float,
-                   cfg: LabellerConfig) -> np.ndarray:
-    """(C,) whether each candidate actor enters the ego's corridor within the horizon: its path ahead
-    up to ``reach_m`` (extended straight), ``corridor_half_width_m`` to each side."""
+def _corridor_hits(w: WindowFacts, local_all: np.ndarray, reach_m: float, cfg: LabellerConfig) -> np.ndarray:
+    """(C,) whether each candidate enters the ego's corridor within the horizon: its path ahead up
+    to ``reach_m`` (extended straight), ``corridor_half_width_m`` to each side.
+
+    Checked every 0.2 s: no road vehicle crosses the 4 m wide corridor in 0.2 s.
+    """
     path_local, _ = to_local_frame(w.fut.path_xy, w.fut.path_yaw, w.origin, w.heading)
     s_path, keep = path_arc_lengths(path_local)
     path_local = path_local[keep & (s_path <= reach_m + 1.0)]
     if path_local.shape[0] < 2:  # a stopped ego or a recording that ends at t: straight ahead
         path_local = np.array([[0.0, 0.0], [1.0, 0.0]])
-    s, lat, _ = project_onto_path(np.nan_to_num(local_all[cand], nan=1e9), path_local)
-    return ((s >= 0) & (s <= reach_m) & (np.abs(lat) <= cfg.corridor_half_width_m)).any(axis=1)
+    pts = np.nan_to_num(local_all[:, ::2], nan=1e9)  # (C, 16, 2)
+    s, lat, _ = project_onto_paths(pts.reshape(1, -1, 2), path_local[None])
+    inside = (s >= 0) & (s <= reach_m) & (np.abs(lat) <= cfg.corridor_half_width_m)
+    return inside.reshape(pts.shape[:2]).any(axis=1)
 
 
 def critical_stage(
@@ -287,7 +291,7 @@ def critical_stage(
             in_corridor = np.zeros(w.ai.size, dtype=bool)
             if cand.size:
                 local_all, _ = to_local_frame(w.a_xy[cand], w.a_yaw[cand], w.origin, w.heading)
-                in_corridor[cand] = _corridor_hits(w, np.arange(cand.size), local_all, tree_reach_m, cfg)
+                in_corridor[cand] = _corridor_hits(w, local_all, tree_reach_m, cfg)
             if in_corridor.any():
                 critical, reason = int(np.argmin(np.where(in_corridor, dist_now, np.inf))), "corridor_ahead"
             elif ahead.any():
