@@ -43,3 +43,19 @@ def _private_cache_dir(tmp_path_factory):
         os.environ.pop("CCOT_CACHE_DIR", None)
     else:
         os.environ["CCOT_CACHE_DIR"] = old
+
+
+@pytest.fixture(scope="session")
+def sim_build(tmp_path_factory):
+    """(root, out_dir, manifest): 8 simulated scenario folders (4 accident/normal pairs, ego view, 64x36
+    images) built with the default labeller."""
+    from ccot.config import compose
+    from ccot.labels.build import build_dataset
+    from ccot.sim import SimConfig, simulate
+
+    base = tmp_path_factory.mktemp("sim_build")
+    root, out = base / "sim", base / "dataset"
+    simulate(root, num_scenarios=8, seed=21, cfg=SimConfig(image_width=64, image_height=36, agents=("ego_vehicle",)),
+             progress=False)
+    manifest = build_dataset(compose("build", [f"data_root={root}", f"out_dir={out}", "progress=false"]))
+    return root, out, manifest

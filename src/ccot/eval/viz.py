@@ -1,12 +1,15 @@
 """``ccot viz``: one PNG per sample and an ``index.html`` listing them with their metrics.
 
-Each PNG: a bird's-eye view in the ego frame at t (x forward drawn upwards, y left drawn to the
-left) with a road hint, the ego box, the ego and actor histories of the prompt, every actor's box
-at its first future pose (t + 0.5 s, from ``labels.actors_future``) and its future track, the
-critical object, the expert future, the target, the prediction and the 9 leaf rollouts coloured
-Safe / Unsafe; beside it the three front camera images of the last time step (the record's
-messages). The title holds the predicted and true risk and meta-action. Matplotlib's Agg canvas,
-no pyplot state, a few samples per second.
+Each PNG has three parts. A bird's-eye view in the ego frame at t (x forward drawn upwards, y left
+drawn to the left) with a road hint, the ego box, the ego and actor histories the model was shown
+(the record's ``inputs``), every actor's box at t + 0.5 s and its future track, the critical object,
+the expert future, the target and the prediction. Beside it the tree in space-time: each leaf's
+distance along the ego's path over the 3 s horizon (its 0.1 s rollout), green when Safe, red when
+Unsafe with its first contact marked; the stretches of that path each actor occupies at each
+step (the reactive followers as they move under the selected leaf) shaded; the expert and the
+prediction as lines. On the right the three front cameras at t. The title holds the predicted and
+true risk and meta-action. Matplotlib's Agg canvas, no pyplot state, a few samples per second.
+Everything is read from the record's numbers; no prompt text is parsed.
 """
 
 from __future__ import annotations
@@ -21,45 +24,24 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig
 
+from ccot.constants import DEFAULT_EGO_SIZE_M, DT_S, ROLLOUT_STEPS
 from ccot.eval.io import load_records, read_jsonl
-from ccot.geometry import box_corners
+from ccot.geometry import box_corners, project_onto_path
+from ccot.labels.inputs import record_window_input
 
 log = logging.getLogger(__name__)
 
-_ACTOR_HISTORY = re.compile(r"Vehicle (-?\d+) \(([^)]*)\): (\[.*?\]\])")
-_EGO_HISTORY = re.compile(r"Ego \(speed now [-0-9.]+ m/s\): (\[.*?\]\])")
-_POINT = re.compile(r"\[(-?[0-9.]+), (-?[0-9.]+)\]|null")
+
+def input_histories(record: dict[str, Any]) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+    """Ego (H, 2) and actor (id -> (H, 2), NaN where unseen) histories of the record's ``inputs``."""
+    window = record_window_input(record)
+    return window.ego_xy, {a.actor_id: a.xy for a in window.actors}
 
 
-def _points(text: str) -> np.ndarray:
-    pts = [[float(m.group(1)), float(m.group(2))] if m.group(1) is not None else [np.nan, np.nan]
-           for m in _POINT.finditer(text)]
-    return np.array(pts, dtype=np.float64).reshape(-1, 2)
-
-
-def prompt_histories(record: dict[str, Any]) -> tuple[np.ndarray | None, dict[int, np.ndarray]]:
-    """Ego and actor history trajectories printed in the record's user text (history only)."""
-    ego, actors = None, {}
-    for m in record.get("messages", []):
-        if m.get("role") != "user":
-            continue
-        for it in m.get("content", []):
-            if it.get("type") != "text":
-                continue
-            text = it.get("text", "")
-            hit = _EGO_HISTORY.search(text)
-            if hit:
-                ego = _points(hit.group(1))
-            for a in _ACTOR_HISTORY.finditer(text):
-                actors[int(a.group(1))] = _points(a.group(3))
-    return ego, actors
-
-
-def front_images_at_t(record: dict[str, Any], n: int = 3) -> list[str]:
-    """Paths of the last ``n`` images of the user turn (front-left, front, front-right at t)."""
-    paths = [it["image"] for m in record.get("messages", []) if m.get("role") == "user"
-             for it in m.get("content", []) if it.get("type") == "image"]
-    return paths[-n:]
+def front_images_at_t(record: dict[str, Any]) -> list[str]:
+    """Paths of the record's images at t (``inputs.images`` with time 0), front-left, front, front-right."""
+    window = record_window_input(record)
+    return [img.path for img in window.images if abs(img.time_offset_s) < 1e-9]
 
 
 def _xy(pts) -> tuple[np.ndarray, np.ndarray]:
@@ -86,23 +68,120 @@ def _load_thumb(path: str, max_side: int = 320):
         return None
 
 
+def _arc(points: np.ndarray) -> np.ndarray:
+    """Cumulative distance along (K, 2) points from the origin [m]: (K,)."""
+    pts = np.vstack([[0.0, 0.0], np.asarray(points, dtype=np.float64).reshape(-1, 2)])
+    return np.cumsum(np.hypot(*np.diff(pts, axis=0).T))
+
+
+def path_occupancy(path_xy: np.ndarray, poses: np.ndarray, size: tuple[float, float], reach: tuple[float, float]
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Stretches of the ego's path an actor blocks, step by step.
+
+    Args:
+        path_xy: (P, 2) the ego's path from t (a leaf rollout), ego frame.
+        poses: (K, 3) the actor's [x, y, yaw] at the steps (NaN where unknown).
+        size: the actor's length and width [m].
+        reach: (half length, half width) of the ego's grown box [m].
+
+    Returns:
+        (lo, hi), each (K,): the ego-centre arc lengths at which the grown ego box would touch the
+        actor's box (approximately: the actor's corners projected on the path), NaN where it is off
+        the path.
+    """
+    k = poses.shape[0]
+    lo, hi = np.full(k, np.nan), np.full(k, np.nan)
+    ok = ~np.isnan(poses).any(axis=1)
+    if not ok.any():
+        return lo, hi
+    corners = box_corners(poses[ok, 0], poses[ok, 1], poses[ok, 2], size[0], size[1])  # (k', 4, 2)
+    # The path from t, and straight back behind the ego, so an actor behind it projects behind.
+    ahead = np.vstack([[0.0, 0.0], path_xy])
+    step = next((d for d in np.diff(ahead, axis=0) if np.hypot(*d) > 1e-6), np.array([1.0, 0.0]))
+    back = 100.0
+    full = np.vstack([-back * step / np.hypot(*step), ahead])
+    s, lat, _ = project_onto_path(corners, full)
+    s = s - back
+    near = (lat.min(axis=1) <= reach[1]) & (lat.max(axis=1) >= -reach[1])
+    idx = np.flatnonzero(ok)[near]
+    lo[idx] = s[near].min(axis=1) - reach[0]
+    hi[idx] = s[near].max(axis=1) + reach[0]
+    return lo, hi
+
+
+def draw_tree(ax, record: dict[str, Any], row: dict[str, Any] | None = None) -> None:
+    """The meta-action tree in space-time: leaves' distance along the path over the horizon."""
+    labels = record["labels"]
+    leaves = labels["leaves"]
+    times = np.arange(1, ROLLOUT_STEPS + 1) * DT_S
+    sel = labels.get("selected_leaf") or {}
+    chosen = next((j for j, lf in enumerate(leaves) if (lf["short"], lf["long"]) == (sel.get("short"), sel.get("long"))), 0)
+    # The path every leaf runs along: the one that drives farthest covers the others.
+    arcs = [_arc(np.asarray(lf["rollout"], dtype=np.float64)[:, :2]) for lf in leaves]
+    far = int(np.argmax([a[-1] for a in arcs]))
+    path = np.asarray(leaves[far]["rollout"], dtype=np.float64)[:, :2]
+    margin = float((labels.get("safety") or {}).get("margin_m") or 0.0)
+    ego_l, ego_w = (labels.get("ego_size_m") or DEFAULT_EGO_SIZE_M)[:2]
+    reach = (ego_l / 2 + margin, ego_w / 2 + margin)
+    moved = {r["id"]: np.asarray(r["rollout"], dtype=np.float64) for r in leaves[chosen].get("reactive", [])}
+    crit_id = (labels.get("critical_object") or {}).get("id")
+    for a in labels.get("actors_future", []):
+        if not a.get("counted", True) or a.get("rollout") is None:
+            continue
+        poses = moved.get(a["id"])
+        if poses is None:
+            poses = np.array([[np.nan] * 3 if p is None or p[0] is None else p for p in a["rollout"]], dtype=np.float64)
+        lo, hi = path_occupancy(path, poses, tuple(a["size_m"][:2]), reach)
+        if np.isnan(lo).all():
+            continue
+        col = "tab:purple" if a["id"] == crit_id else ("tab:cyan" if a["id"] in moved else "0.55")
+        label = f"{a['id']}" + (" (reactive, selected leaf)" if a["id"] in moved else "") + (" critical" if a["id"] == crit_id else "")
+        ax.fill_between(times, lo, hi, where=~np.isnan(lo), step="mid", color=col, alpha=0.35, lw=0, label=label)
+    for j, lf in enumerate(leaves):
+        col = "tab:green" if lf["safe"] else "tab:red"
+        ax.plot(times, arcs[j], color=col, lw=2.4 if j == chosen else 1.0, alpha=0.95 if j == chosen else 0.7, zorder=3)
+        ax.annotate(f"{lf['short']}-{lf['long']}", (times[-1], arcs[j][-1]), fontsize=6, color=col,
+                    xytext=(2, 0), textcoords="offset points", va="center")
+        if not lf["safe"] and lf.get("min_ttc_s") is not None:
+            k = int(round(float(lf["min_ttc_s"]) / DT_S)) - 1
+            ax.plot(times[k], arcs[j][k], "x", color="darkred", ms=7, mew=2, zorder=5)
+    exp = labels.get("expert_rollout")
+    if exp is not None:
+        ax.plot(times, _arc(np.asarray(exp, dtype=np.float64)[:, :2]), color="black", ls="--", lw=1.2, zorder=4,
+                label="expert")
+    pred = row.get("trajectory_pred") if row else None
+    if pred:
+        wp_t = np.asarray(labels.get("waypoint_times_s") or np.arange(1, 7) * 0.5)
+        ax.plot(wp_t, _arc(np.asarray(pred)), color="tab:blue", marker="^", ms=4, lw=1.5, zorder=6, label="prediction")
+    ax.set_xlim(0.0, times[-1] + 0.45)
+    ax.set_ylim(bottom=max(ax.get_ylim()[0], -15.0))  # what follows more than 15 m behind is of no interest here
+    ax.set_xlabel("time after t (s)")
+    ax.set_ylabel("distance along the ego's path (m)")
+    ax.set_title("leaves in space-time: green Safe, red Unsafe (x = first contact); shaded = path blocked by an actor",
+                 fontsize=7)
+    ax.grid(alpha=0.25)
+    handles, names = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(handles, names, loc="upper left", fontsize=6, framealpha=0.8)
+
+
 def draw_sample(record: dict[str, Any], row: dict[str, Any] | None, out_png: str | Path, *, dpi: int = 80,
-                bev_range_m=(-20.0, 40.0, -30.0, 30.0), show_leaves: bool = True, show_cameras: bool = True) -> Path:
+                bev_range_m=(-20.0, 40.0, -30.0, 30.0), show_leaves: bool = True, show_cameras: bool = True,
+                show_tree: bool = True) -> Path:
     """Draw one sample (``row`` = its per_sample.jsonl row, or None for labels only) to ``out_png``."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     labels = record.get("labels", {})
     target = record.get("target", {})
-    fig = Figure(figsize=(13, 5.6) if show_cameras else (6.5, 5.6), dpi=dpi)
+    has_tree = show_tree and bool(labels.get("leaves")) and "rollout" in labels["leaves"][0]
+    widths = [1.1] + ([1.0] if has_tree else []) + ([0.75] if show_cameras else [])
+    fig = Figure(figsize=(5.9 * sum(widths) + 0.5, 5.6), dpi=dpi)
     FigureCanvasAgg(fig)
-    if show_cameras:
-        gs = fig.add_gridspec(3, 2, width_ratios=[1.1, 1.0], wspace=0.05, hspace=0.08)
-        ax = fig.add_subplot(gs[:, 0])
-        cam_axes = [fig.add_subplot(gs[k, 1]) for k in range(3)]
-    else:
-        ax = fig.add_subplot(1, 1, 1)
-        cam_axes = []
+    gs = fig.add_gridspec(3, len(widths), width_ratios=widths, wspace=0.28, hspace=0.08)
+    ax = fig.add_subplot(gs[:, 0])
+    tree_ax = fig.add_subplot(gs[:, 1]) if has_tree else None
+    cam_axes = [fig.add_subplot(gs[k, len(widths) - 1]) for k in range(3)] if show_cameras else []
     x_min, x_max, y_min, y_max = bev_range_m
     # Road hint: the ego's road, and a crossing road for a junction layout.
     ax.axvspan(-3.75, 3.75, color="0.92", zorder=0)
@@ -115,8 +194,8 @@ def draw_sample(record: dict[str, Any], row: dict[str, Any] | None, out_png: str
             col = "tab:green" if leaf.get("safe") else "tab:red"
             px, py = _xy([[0.0, 0.0], *leaf.get("waypoints", [])])
             ax.plot(px, py, color=col, lw=0.8, alpha=0.45, zorder=2)
-    # Histories from the prompt, actors' first future pose and tracks.
-    ego_hist, actor_hist = prompt_histories(record)
+    # Histories the model was shown, actors' first future pose and tracks.
+    ego_hist, actor_hist = input_histories(record)
     if ego_hist is not None and len(ego_hist):
         ax.plot(*_xy(ego_hist), color="0.4", lw=1.5, zorder=3, label="ego history")
     crit_id = (labels.get("critical_object") or {}).get("id")
@@ -135,7 +214,7 @@ def draw_sample(record: dict[str, Any], row: dict[str, Any] | None, out_png: str
         tx, ty = _xy(poses[:1, :2])
         ax.annotate(f"{a.get('id')}{' (critical)' if is_crit else ''}", (tx[0], ty[0]), fontsize=7, color=col,
                     xytext=(3, 3), textcoords="offset points", zorder=6)
-    ego_l, ego_w = (labels.get("ego_size_m") or [3.99, 1.85])[:2]
+    ego_l, ego_w = (labels.get("ego_size_m") or DEFAULT_EGO_SIZE_M)[:2]
     _draw_box(ax, 0.0, 0.0, 0.0, ego_l, ego_w, color="black", lw=1.8, zorder=5)
     # Trajectories.
     exp = labels.get("expert_future")
@@ -157,6 +236,8 @@ def draw_sample(record: dict[str, Any], row: dict[str, Any] | None, out_png: str
     ax.set_ylabel("x (m, forward)")
     ax.legend(loc="lower left", fontsize=7, framealpha=0.8)
     ax.grid(alpha=0.25)
+    if tree_ax is not None:
+        draw_tree(tree_ax, record, row)
     # Cameras.
     for cax, path in zip(cam_axes, front_images_at_t(record), strict=False):
         img = _load_thumb(path)
@@ -252,7 +333,8 @@ def run(cfg: DictConfig) -> int:
     for rec in chosen:
         name = _safe_name(rec["id"])
         draw_sample(rec, rows.get(rec["id"]), out_dir / name, dpi=int(cfg.dpi), bev_range_m=tuple(cfg.bev_range_m),
-                    show_leaves=bool(cfg.show_leaves), show_cameras=bool(cfg.show_cameras))
+                    show_leaves=bool(cfg.show_leaves), show_cameras=bool(cfg.show_cameras),
+                    show_tree=bool(cfg.get("show_tree", True)))
         entries.append((rec, rows.get(rec["id"]), name))
     index = write_index(entries, out_dir, f"ccot viz: {cfg.get('eval_dir') or 'labels only'}")
     print(f"drew {len(entries)} samples -> {index}")
