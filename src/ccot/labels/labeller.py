@@ -171,6 +171,14 @@ class WindowFacts:
     a_size: np.ndarray  # (N, 2)
     a_now: np.ndarray  # (N,) counted actors present at t
     pre_impact: bool
+    fut_local: np.ndarray  # (N_fut, K+1, 3) every actor of the window, [x, y, yaw] in the ego frame at t
+    path_local: np.ndarray  # (P, 2) the ego's recorded path from t, ego frame
+    path_yaw_local: np.ndarray  # (P,)
+
+    @property
+    def a_local(self) -> np.ndarray:
+        """(N, K+1, 3) the counted actors in the ego frame at t (NaN before they appear)."""
+        return self.fut_local[self.counted]
 
 
 def window_facts(scenario: Scenario, index: int, cfg: LabellerConfig) -> WindowFacts:
@@ -183,13 +191,17 @@ def window_facts(scenario: Scenario, index: int, cfg: LabellerConfig) -> WindowF
     pre_impact = scenario.collision_frame is not None and (
         scenario.collision_frame - frame <= cfg.window.frames(cfg.pre_impact_s)
     )
+    origin, heading = fut.ego_xy[0], float(fut.ego_yaw[0])
+    local_xy, local_yaw = to_local_frame(fut.actor_xy, fut.actor_yaw, origin, heading)
+    path_xy, path_yaw = to_local_frame(fut.path_xy, fut.path_yaw, origin, heading)
     return WindowFacts(
         scenario=scenario, index=index, frame=frame, fut=fut, k=k, times=np.arange(k + 1) * DT_S,
         wp=(np.arange(1, NUM_WAYPOINTS + 1) * cfg.window.frames(WAYPOINT_DT_S)).astype(int),
-        origin=fut.ego_xy[0], heading=float(fut.ego_yaw[0]), ego_size=scenario.ego.size[:2], counted=counted, ai=ai,
+        origin=origin, heading=heading, ego_size=scenario.ego.size[:2], counted=counted, ai=ai,
         a_xy=fut.actor_xy[counted], a_yaw=fut.actor_yaw[counted], a_v=fut.actor_velocity[counted],
         a_size=acts.sizes[ai, :2] if ai.size else np.zeros((0, 2)), a_now=fut.present_at_t[counted],
-        pre_impact=bool(pre_impact),
+        pre_impact=bool(pre_impact), fut_local=np.concatenate([local_xy, local_yaw[..., None]], axis=-1),
+        path_local=path_xy, path_yaw_local=path_yaw,
     )
 
 
@@ -207,16 +219,31 @@ def scene_stage(meta: ScenarioMeta) -> SceneDescription:
 # Stage 3: current risk (TTC at t), computed before stage 2 because the critical object uses it
 
 
-def current_ttc(w: WindowFacts, cfg: LabellerConfig) -> np.ndarray:
-    """(N,) constant-velocity TTC at t of every counted actor (inf for actors not present at t)."""
-    now = np.flatnonzero(w.a_now)
-    ttc = np.full(w.ai.size, np.inf)
-    fut = w.fut
-    if now.size:
-        ttc[now] = time_to_collision(fut.ego_xy[:1], fut.ego_yaw[:1], fut.ego_velocity[:1], w.ego_size,
-                                     w.a_xy[now, :1].transpose(1, 0, 2), w.a_yaw[now, :1].T,
-                                     w.a_v[now, :1].transpose(1, 0, 2), w.a_size[now], cfg.ttc)[0]
-    return ttc
+def current_ttc(facts: Sequence[WindowFacts], cfg: LabellerConfig) -> list[np.ndarray]:
+    """Per window, (N,) constant-velocity TTC at t of every counted actor (inf for those absent at t).
+
+    All windows in one :func:`ccot.labels.ttc.time_to_collision` call, actors padded (NaN slots
+    are pruned by its closest-approach test and stay infinite).
+    """
+    out = [np.full(w.ai.size, np.inf) for w in facts]
+    now = [np.flatnonzero(w.a_now) for w in facts]
+    n_max = max((n.size for n in now), default=0)
+    if not n_max:
+        return out
+    s_count = len(facts)
+    a_xy = np.full((s_count, n_max, 2), np.nan)
+    a_yaw = np.full((s_count, n_max), np.nan)
+    a_v = np.full((s_count, n_max, 2), np.nan)
+    a_size = np.ones((s_count, n_max, 2))
+    for j, (w, idx) in enumerate(zip(facts, now, strict=True)):
+        a_xy[j, : idx.size], a_yaw[j, : idx.size] = w.a_xy[idx, 0], w.a_yaw[idx, 0]
+        a_v[j, : idx.size], a_size[j, : idx.size] = w.a_v[idx, 0], w.a_size[idx]
+    ttc = time_to_collision(np.stack([w.fut.ego_xy[0] for w in facts]), np.array([w.fut.ego_yaw[0] for w in facts]),
+                            np.stack([w.fut.ego_velocity[0] for w in facts]), np.stack([w.ego_size for w in facts]),
+                            a_xy, a_yaw, a_v, a_size, cfg.ttc)
+    for j, idx in enumerate(now):
+        out[j][idx] = ttc[j, : idx.size]
+    return out
 
 
 def risk_stage(ttc_now: np.ndarray, pre_impact: bool, cfg: LabellerConfig) -> RiskEstimation:
@@ -236,9 +263,8 @@ def _corridor_hits(w: WindowFacts, local_all: np.ndarray, reach_m: float, cfg: L
 
     Checked every 0.2 s: no road vehicle crosses the 4 m wide corridor in 0.2 s.
     """
-    path_local, _ = to_local_frame(w.fut.path_xy, w.fut.path_yaw, w.origin, w.heading)
-    s_path, keep = path_arc_lengths(path_local)
-    path_local = path_local[keep & (s_path <= reach_m + 1.0)]
+    s_path, keep = path_arc_lengths(w.path_local)
+    path_local = w.path_local[keep & (s_path <= reach_m + 1.0)]
     if path_local.shape[0] < 2:  # a stopped ego or a recording that ends at t: straight ahead
         path_local = np.array([[0.0, 0.0], [1.0, 0.0]])
     pts = np.nan_to_num(local_all[:, ::2], nan=1e9)  # (C, 16, 2)
@@ -266,7 +292,8 @@ def critical_stage(
     acts = w.scenario.actors
     if not w.ai.size:
         return [], None, None
-    local_now, _ = to_local_frame(w.a_xy[:, 0], w.a_yaw[:, 0], w.origin, w.heading)
+    a_local = w.a_local
+    local_now = a_local[:, 0, :2]
     dist_now = np.linalg.norm(local_now, axis=-1)
     now = w.a_now
     critical, reason = None, None
@@ -290,8 +317,7 @@ def critical_stage(
             cand = np.flatnonzero(ahead & moving)
             in_corridor = np.zeros(w.ai.size, dtype=bool)
             if cand.size:
-                local_all, _ = to_local_frame(w.a_xy[cand], w.a_yaw[cand], w.origin, w.heading)
-                in_corridor[cand] = _corridor_hits(w, local_all, tree_reach_m, cfg)
+                in_corridor[cand] = _corridor_hits(w, a_local[cand, :, :2], tree_reach_m, cfg)
             if in_corridor.any():
                 critical, reason = int(np.argmin(np.where(in_corridor, dist_now, np.inf))), "corridor_ahead"
             elif ahead.any():
@@ -363,10 +389,9 @@ class _EgoRollouts:
     local: np.ndarray  # (10, K+1, 3) ego frame at t, leaves then the expert
 
 
-def _ego_rollouts(w: WindowFacts, cfg: LabellerConfig) -> _EgoRollouts:
+def _ego_rollouts(w: WindowFacts, speed: np.ndarray, dist: np.ndarray) -> _EgoRollouts:
+    """The rollouts of one window from its leaves' (9, K+1) speeds and distances along the path."""
     fut = w.fut
-    v0 = float(np.linalg.norm(fut.ego_velocity[0]))
-    speed, dist = leaf_speeds_and_distances(v0, w.times, cfg.tree)  # (9, K+1)
     leaf_xy, leaf_yaw = follow_path(fut.path_xy, fut.path_yaw, dist)  # (9, K+1, 2), (9, K+1)
     local_xy, local_yaw = to_local_frame(np.concatenate([leaf_xy, fut.ego_xy[None]]),
                                          np.concatenate([leaf_yaw, fut.ego_yaw[None]]), w.origin, w.heading)
@@ -376,16 +401,14 @@ def _ego_rollouts(w: WindowFacts, cfg: LabellerConfig) -> _EgoRollouts:
 def _window_rollouts(w: WindowFacts, ego: _EgoRollouts) -> WindowRollouts:
     """Stage-4 inputs of the contact test (:mod:`ccot.labels.rollout`)."""
     acts = w.scenario.actors
-    a_local, a_yaw = to_local_frame(w.a_xy, w.a_yaw, w.origin, w.heading)
     vehicle = np.array([acts.categories[i] in VEHICLE_CLASSES for i in w.ai], dtype=bool)
     # The path every rollout runs along: the recorded path from t (its repeated points dropped),
     # cut after the farthest rollout point and extended straight up to it.
     expert_local = ego.local[-1, :, :2]
     expert_arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(expert_local, axis=0).T))])
     arc = np.concatenate([ego.dist, expert_arc[None]])  # (10, K+1)
-    path_local, path_yaw = to_local_frame(w.fut.path_xy, w.fut.path_yaw, w.origin, w.heading)
-    s_path, keep = path_arc_lengths(path_local)
-    pts, s_k, yaw_k = path_local[keep], s_path[keep], np.unwrap(path_yaw[keep])
+    s_path, keep = path_arc_lengths(w.path_local)
+    pts, s_k, yaw_k = w.path_local[keep], s_path[keep], np.unwrap(w.path_yaw_local[keep])
     far = float(arc.max())
     vertices = pts[: int(np.searchsorted(s_k, far, side="right")) + 1]  # up to the first point beyond the farthest
     if far >= s_k[-1] or vertices.shape[0] < 2:  # beyond the recording: straight on along the last yaw
@@ -394,8 +417,7 @@ def _window_rollouts(w: WindowFacts, ego: _EgoRollouts) -> WindowRollouts:
     return WindowRollouts(
         ego=ego.local, ego_speed=np.concatenate([ego.speed, np.linalg.norm(w.fut.ego_velocity, axis=-1)[None]]),
         ego_size=np.round(w.ego_size, 4), ego_path=vertices, ego_arc=arc,
-        actors=np.concatenate([a_local, a_yaw[..., None]], axis=-1),
-        actor_speed=np.linalg.norm(w.a_v, axis=-1), actor_size=np.round(w.a_size, 4),
+        actors=w.a_local, actor_speed=np.linalg.norm(w.a_v, axis=-1), actor_size=np.round(w.a_size, 4),
         movable=w.a_now & ~acts.is_static[w.ai] & vehicle)
 
 
@@ -459,13 +481,16 @@ def label_windows(items: Sequence[tuple[Scenario, int]], cfg: LabellerConfig) ->
         items: ``(scenario, analysis frame index)`` pairs.
     """
     facts = [window_facts(sc, i, cfg) for sc, i in items]
-    egos = [_ego_rollouts(w, cfg) for w in facts]
+    if not facts:
+        return []
+    v0 = np.array([np.linalg.norm(w.fut.ego_velocity[0]) for w in facts])
+    speeds, dists = leaf_speeds_and_distances(v0, facts[0].times, cfg.tree)  # (W, 9, K+1)
+    egos = [_ego_rollouts(w, speeds[j], dists[j]) for j, w in enumerate(facts)]
     contacts: list[RolloutOutcomes | None] = [None] * len(facts)
-    if cfg.mode == "rollout" and facts:
+    if cfg.mode == "rollout":
         contacts = list(rollout_outcomes([_window_rollouts(w, e) for w, e in zip(facts, egos, strict=True)], cfg))
     out = []
-    for w, ego, c in zip(facts, egos, contacts, strict=True):
-        ttc_now = current_ttc(w, cfg)
+    for w, ego, c, ttc_now in zip(facts, egos, contacts, current_ttc(facts, cfg), strict=True):
         risk = risk_stage(ttc_now, w.pre_impact, cfg)
         tree = counterfactual_stage(w, ego, c, cfg)
         critical_objects, _, reason = critical_stage(w, ttc_now, cfg, tree.reach_m + float(w.ego_size[0]))
@@ -487,9 +512,8 @@ def _labels(w: WindowFacts, ttc_now: np.ndarray, tree: TreeOutcome, critical_obj
     hist = cfg.window.frames(cfg.window.history_s)
     ego_hist, _ = to_local_frame(scenario.ego.xyz[index - hist: index + 1, :2], scenario.ego.yaw[index - hist: index + 1],
                                  w.origin, w.heading)
-    a_xy, a_yaw = to_local_frame(fut.actor_xy, fut.actor_yaw, w.origin, w.heading)  # every actor of the window
-    a_pose = np.concatenate([a_xy, a_yaw[..., None]], axis=-1)  # (N_fut, K+1, 3)
-    dist_now = np.linalg.norm(a_xy[w.counted, 0], axis=-1)
+    a_pose = w.fut_local  # (N_fut, K+1, 3) every actor of the window
+    dist_now = np.linalg.norm(a_pose[w.counted, 0, :2], axis=-1)
     current_min = float(min_ttc(ttc_now[None])[0])
     c = tree.contacts
     # Rollout blocks stay numpy arrays (rounded, NaN where an actor is not yet seen): the records

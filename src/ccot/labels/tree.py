@@ -39,19 +39,26 @@ class TreeConfig:
 
 
 def leaf_speeds_and_distances(
-    v0: float, times: npt.NDArray[np.float64], cfg: TreeConfig
+    v0: float | npt.NDArray[np.float64], times: npt.NDArray[np.float64], cfg: TreeConfig
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """Speed (9, K) and distance travelled (9, K) of each leaf at ``times`` (seconds from t).
+    """Speed and distance travelled of each leaf at ``times`` (seconds from t).
 
     Each phase has a constant acceleration, so clamping the linear speed of each phase to
     [0, v_max] equals step-by-step clamping; distance is the exact integral of that speed.
+
+    Args:
+        v0: speed at t [m/s], a scalar or (W,) for W windows at once.
+
+    Returns:
+        (speed, distance), each (9, K) for a scalar ``v0``, (W, 9, K) for an array.
     """
     acc = cfg.leaf_accels()
     ts = cfg.short_term_s
     lo, hi = 0.0, cfg.v_max_mps
+    v0 = np.asarray(v0, dtype=np.float64)[..., None, None]  # (..., 1, 1)
     t = times[None, :]
     v_short = np.clip(v0 + acc[:, :1] * np.minimum(t, ts), lo, hi)
-    v1 = np.clip(v0 + acc[:, 0] * ts, lo, hi)[:, None]
+    v1 = np.clip(v0 + acc[:, :1] * ts, lo, hi)
     v_long = np.clip(v1 + acc[:, 1:] * np.maximum(t - ts, 0.0), lo, hi)
     speed = np.where(t <= ts, v_short, v_long)
     # Distance: trapezoids on a fine grid are exact for piecewise-linear speed only between kinks,

@@ -47,9 +47,9 @@ def time_to_collision(
 
     Args:
         ego_xy: (S, 2) [m]; ego_yaw: (S,) [rad]; ego_velocity: (S, 2) [m/s].
-        ego_size: (2,) ego length, width [m].
-        actor_xy: (S, N, 2); actor_yaw: (S, N); actor_velocity: (S, N, 2).
-        actor_size: (N, 2) length, width [m].
+        ego_size: (2,) or (S, 2) ego length, width [m].
+        actor_xy: (S, N, 2); actor_yaw: (S, N); actor_velocity: (S, N, 2); NaN for a padded slot.
+        actor_size: (N, 2) or (S, N, 2) length, width [m].
 
     Returns:
         (S, N) TTC in seconds, ``inf`` where no overlap happens within the horizon.
@@ -64,8 +64,10 @@ def time_to_collision(
     # Overlap only depends on the relative pose, so work in the ego's translating frame.
     rel_p = actor_xy - ego_xy[:, None, :]  # (S, N, 2)
     rel_v = actor_velocity - ego_velocity[:, None, :]
+    ego_size = np.broadcast_to(np.asarray(ego_size, dtype=np.float64), (s_count, 2))
+    actor_size = np.broadcast_to(np.asarray(actor_size, dtype=np.float64), (s_count, n_count, 2))
     # Bounding circles: boxes farther apart than the sum of their half-diagonals cannot touch.
-    reach = np.hypot(ego_size[0], ego_size[1]) / 2 + np.hypot(actor_size[:, 0], actor_size[:, 1]) / 2  # (N,)
+    reach = np.hypot(ego_size[:, None, 0], ego_size[:, None, 1]) / 2 + np.hypot(actor_size[..., 0], actor_size[..., 1]) / 2
     # Closest approach of the centres over [0, horizon] (straight relative motion): prune pairs.
     vv = np.einsum("snd,snd->sn", rel_v, rel_v)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -73,19 +75,17 @@ def time_to_collision(
     tau = np.where(vv > 0, tau, 0.0)
     closest = np.linalg.norm(rel_p + rel_v * tau[..., None], axis=-1)
     with np.errstate(invalid="ignore"):
-        si, ni = np.nonzero(closest <= reach[None, :] + 1e-6)
+        si, ni = np.nonzero(closest <= reach + 1e-6)
     if si.size == 0:
         return ttc
     centres = rel_p[si, ni, None, :] + rel_v[si, ni, None, :] * times[None, :, None]  # (P, K, 2)
     dist = np.linalg.norm(centres, axis=-1)
-    pi, ki = np.nonzero(dist <= reach[ni][:, None] + 1e-6)
+    pi, ki = np.nonzero(dist <= reach[si, ni][:, None] + 1e-6)
     hit = np.zeros(dist.shape, dtype=bool)
     if pi.size:
         zeros = np.zeros(pi.size)
-        ego_box = np.column_stack([zeros, zeros, ego_yaw[si[pi]], np.full(pi.size, ego_size[0]),
-                                   np.full(pi.size, ego_size[1])])
-        act_box = np.column_stack([centres[pi, ki], actor_yaw[si[pi], ni[pi]], actor_size[ni[pi], 0],
-                                   actor_size[ni[pi], 1]])
+        ego_box = np.column_stack([zeros, zeros, ego_yaw[si[pi]], ego_size[si[pi]]])
+        act_box = np.column_stack([centres[pi, ki], actor_yaw[si[pi], ni[pi]], actor_size[si[pi], ni[pi]]])
         hit[pi, ki] = boxes_overlap(ego_box, act_box)
     first = np.argmax(hit, axis=-1)
     ttc[si, ni] = np.where(hit.any(axis=-1), times[first], np.inf)
