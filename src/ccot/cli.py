@@ -44,6 +44,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
                "Build the paper's Table 1 and Table 2 from eval outputs, in Markdown, LaTeX and CSV (runs=[...] out_dir=OUT)."),
     Subcommand("viz", "viz", "ccot.eval.viz:run",
                "Bird's-eye view plus front cameras per sample, and an HTML index (dataset=DIR eval_dir=DIR out_dir=OUT)."),
+    Subcommand("closed-loop", "closed_loop", "ccot.closedloop.runner:run", "Re-run simulated scenarios with the ego under a policy; collisions, NeuroNCAP score, progress (data_root=SIM policy=NAME out_dir=OUT)."),
     Subcommand("demo", "demo", "ccot.demo:run",
                "The end-to-end run on the embedded default: simulate, build, train the tiny model, evaluate, tables, viz."),
 )
