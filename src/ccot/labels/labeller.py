@@ -120,6 +120,11 @@ def _r(x: float, nd: int = 4) -> float | None:
     return round(float(x), nd) if np.isfinite(x) else None
 
 
+def _rs(values: np.ndarray, nd: int = 4) -> list[float | None]:
+    """:func:`_r` of every value of a 1-D array, vectorised."""
+    return [v if v == v and abs(v) != np.inf else None for v in np.round(values, nd).tolist()]  # v != v: NaN
+
+
 def relative_position(local_xy: np.ndarray) -> str:
     """One of 8 sectors (45 deg each, centred on front) by bearing in the ego frame."""
     bearing = np.degrees(np.arctan2(local_xy[1], local_xy[0]))
@@ -415,9 +420,9 @@ def _window_rollouts(w: WindowFacts, ego: _EgoRollouts) -> WindowRollouts:
         d = max(far - s_k[-1], 0.0) + 1.0
         vertices = np.vstack([vertices, pts[-1] + d * np.array([np.cos(yaw_k[-1]), np.sin(yaw_k[-1])])])
     return WindowRollouts(
-        ego=ego.local, ego_speed=np.concatenate([ego.speed, np.linalg.norm(w.fut.ego_velocity, axis=-1)[None]]),
+        ego=ego.local, ego_speed=np.concatenate([ego.speed, np.hypot(*w.fut.ego_velocity.T)[None]]),
         ego_size=np.round(w.ego_size, 4), ego_path=vertices, ego_arc=arc,
-        actors=w.a_local, actor_speed=np.linalg.norm(w.a_v, axis=-1), actor_size=np.round(w.a_size, 4),
+        actors=w.a_local, actor_speed=np.hypot(w.a_v[..., 0], w.a_v[..., 1]), actor_size=np.round(w.a_size, 4),
         movable=w.a_now & ~acts.is_static[w.ai] & vehicle)
 
 
@@ -513,7 +518,7 @@ def _labels(w: WindowFacts, ttc_now: np.ndarray, tree: TreeOutcome, critical_obj
     ego_hist, _ = to_local_frame(scenario.ego.xyz[index - hist: index + 1, :2], scenario.ego.yaw[index - hist: index + 1],
                                  w.origin, w.heading)
     a_pose = w.fut_local  # (N_fut, K+1, 3) every actor of the window
-    dist_now = np.linalg.norm(a_pose[w.counted, 0, :2], axis=-1)
+    dist_now = np.hypot(a_pose[w.counted, 0, 0], a_pose[w.counted, 0, 1])
     current_min = float(min_ttc(ttc_now[None])[0])
     c = tree.contacts
     # Rollout blocks stay numpy arrays (rounded, NaN where an actor is not yet seen): the records
@@ -536,19 +541,21 @@ def _labels(w: WindowFacts, ttc_now: np.ndarray, tree: TreeOutcome, critical_obj
 
     wp_lists = np.round(tree.leaf_wp, 4).tolist()
     heading_lists = np.round(tree.leaf_wp_yaw, 4).tolist()
+    leaf_min, mean_l2, leaf_safe = _rs(tree.leaf_min), _rs(tree.mean_l2), tree.leaf_safe.tolist()
     leaves = []
     for j, (s, lo) in enumerate(LEAF_ORDER):
-        leaf = {"short": s, "long": lo, "min_ttc_s": _r(tree.leaf_min[j]), "safe": bool(tree.leaf_safe[j]),
-                "waypoints": wp_lists[j], "headings": heading_lists[j], "mean_l2_to_expert_m": _r(tree.mean_l2[j]),
+        leaf = {"short": s, "long": lo, "min_ttc_s": leaf_min[j], "safe": leaf_safe[j],
+                "waypoints": wp_lists[j], "headings": heading_lists[j], "mean_l2_to_expert_m": mean_l2[j],
                 "rollout": ego_roll[j], "reactive": reactive(j)}
         if c is not None:
             leaf["first_contact_actor_id"] = contact_id(j)
         if tree.safe_log_replay is not None:
             leaf["safe_log_replay"] = bool(tree.safe_log_replay[j])
         leaves.append(leaf)
-    now = np.flatnonzero(w.a_now)
+    now = np.flatnonzero(w.a_now).tolist()
+    ttc_list, dist_list = _rs(ttc_now), _rs(dist_now)
     sizes = np.round(acts.sizes[fut.actor_index, :2], 4).tolist()
-    a_speed = np.linalg.norm(fut.actor_velocity, axis=-1)  # (N_fut, K+1)
+    a_speed = np.hypot(fut.actor_velocity[..., 0], fut.actor_velocity[..., 1])  # (N_fut, K+1)
     state_t = np.round(np.concatenate([a_pose[:, 0], a_speed[:, :1]], axis=-1), 4)
     known_t = fut.present_at_t.tolist()
     state_lists = state_t.tolist()
@@ -572,8 +579,7 @@ def _labels(w: WindowFacts, ttc_now: np.ndarray, tree: TreeOutcome, critical_obj
         "ego_history": np.round(ego_hist, 4).tolist(),
         "current_min_ttc_s": _r(current_min),
         "actor_ttc": [
-            {"id": int(acts.ids[w.ai[j]]), "category": acts.categories[w.ai[j]], "ttc_s": _r(ttc_now[j]),
-             "distance_m": _r(dist_now[j])}
+            {"id": int(acts.ids[w.ai[j]]), "category": acts.categories[w.ai[j]], "ttc_s": ttc_list[j], "distance_m": dist_list[j]}
             for j in now
         ],
         "critical_object": {"id": critical_objects[0].id, "reason": reason} if critical_objects else None,
