@@ -255,6 +255,62 @@ def first_contact_step(ego_boxes: FloatArray, actor_boxes: FloatArray) -> tuple[
     return step.astype(np.int64), actor.astype(np.int64)
 
 
+def searchsorted_rows(sorted_rows: FloatArray, queries: FloatArray) -> npt.NDArray[np.int64]:
+    """Row-wise ``np.searchsorted(..., side="right") - 1``: for each row p, the index of the last
+    entry of ``sorted_rows[p]`` (non-decreasing, finite) that is <= each of ``queries[p]``.
+
+    One call for all rows: the rows are shifted apart by a constant larger than any value, so the
+    flattened array stays sorted.
+
+    Args:
+        sorted_rows: (P, M) non-decreasing rows.
+        queries: (P, ...) values; clamped to each row's range, so the result lies in [0, M - 1].
+    """
+    p_count, m = sorted_rows.shape
+    q = np.asarray(queries, dtype=np.float64)
+    flat_q = q.reshape(p_count, -1)
+    lo, hi = sorted_rows[:, :1], sorted_rows[:, -1:]
+    span = float(np.max(hi - lo)) + 1.0
+    offset = (np.arange(p_count, dtype=np.float64) * span)[:, None] - lo
+    keys = (sorted_rows + offset).ravel()
+    found = np.searchsorted(keys, (np.clip(flat_q, lo, hi) + offset).ravel(), side="right") - 1
+    idx = found.reshape(p_count, -1) - np.arange(p_count)[:, None] * m
+    return np.clip(idx, 0, m - 1).reshape(q.shape)
+
+
+def contact_steps(ego_boxes: FloatArray, actor_boxes: FloatArray) -> npt.NDArray[np.int64]:
+    """First step at which each ego rollout overlaps each actor, for many windows at once.
+
+    Args:
+        ego_boxes: (W, R, K, 5) the ego's box per window, rollout and step (grown by any margin).
+        actor_boxes: (W, N, K, 5) each actor's box per window and step, shared by the window's
+            rollouts (NaN where absent or padding).
+
+    Returns:
+        (W, R, N) index of the first step in contact, K where the pair never touches.
+    """
+    ego = np.asarray(ego_boxes, dtype=np.float64)
+    act = np.asarray(actor_boxes, dtype=np.float64)
+    w, r, k = ego.shape[:3]
+    n = act.shape[1]
+    steps = np.full((w, r, n), k, dtype=np.int64)
+    if n == 0 or r == 0:
+        return steps
+    # Bounding circles first: only (window, rollout, actor, step) quadruples whose circles meet get the SAT.
+    reach_e = np.hypot(ego[..., 3], ego[..., 4]) / 2  # (W, R, K)
+    reach_a = np.hypot(act[..., 3], act[..., 4]) / 2  # (W, N, K)
+    dx = act[:, None, :, :, 0] - ego[:, :, None, :, 0]  # (W, R, N, K)
+    dy = act[:, None, :, :, 1] - ego[:, :, None, :, 1]
+    with np.errstate(invalid="ignore"):
+        near = dx * dx + dy * dy <= (reach_e[:, :, None, :] + reach_a[:, None] + 1e-6) ** 2  # NaN -> False
+    wi, ri, ni, ki = np.nonzero(near)
+    if wi.size:
+        near[wi, ri, ni, ki] = boxes_overlap(ego[wi, ri, ki], act[wi, ni, ki])  # near -> touching
+        touched = near.any(axis=-1)
+        steps = np.where(touched, np.argmax(near, axis=-1), k)
+    return steps
+
+
 def follow_paths(paths_xy: FloatArray, paths_yaw: FloatArray, distance: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Batched :func:`follow_path`: P paths of M points each, queried at (P, ...) arc lengths.
 
@@ -270,7 +326,7 @@ def follow_paths(paths_xy: FloatArray, paths_yaw: FloatArray, distance: FloatArr
     seg = np.hypot(*np.moveaxis(np.diff(paths_xy, axis=1), -1, 0))  # (P, M-1)
     cum = np.concatenate([np.zeros((p_count, 1)), np.cumsum(seg, axis=1)], axis=1)  # (P, M)
     yaw = np.unwrap(paths_yaw, axis=1)
-    idx = np.clip((cum[:, None, :] <= q[..., None]).sum(axis=-1) - 1, 0, m - 2)  # (P, Q) segment index
+    idx = np.minimum(searchsorted_rows(cum, q), m - 2)  # (P, Q) segment index
     rows = np.arange(p_count)[:, None]
     c0, length = cum[rows, idx], seg[rows, idx]
     frac = np.clip(np.where(length > 0, (q - c0) / np.where(length > 0, length, 1.0), 0.0), 0.0, 1.0)

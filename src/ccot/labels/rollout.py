@@ -35,7 +35,14 @@ from pydantic.dataclasses import dataclass as pydantic_dataclass
 
 from ccot.config import STRICT_CONFIG
 from ccot.constants import DT_S
-from ccot.geometry import first_contact_step, follow_paths, grow_boxes, project_onto_paths, wrap_angle
+from ccot.geometry import (
+    contact_steps,
+    follow_paths,
+    grow_boxes,
+    project_onto_paths,
+    searchsorted_rows,
+    wrap_angle,
+)
 from ccot.idm import IDMParams, follow_leaders
 
 FloatArray = npt.NDArray[np.float64]
@@ -132,26 +139,26 @@ def _react(windows: Sequence[WindowRollouts], rows: list[tuple[int, int]], half:
     p_count = len(rows)
     ego = np.stack([windows[w].ego for w, _ in rows])  # (P, R, K+1, 3)
     ego_v = np.stack([windows[w].ego_speed for w, _ in rows])  # (P, R, K+1)
-    path = np.stack([windows[w].actors[n] for w, n in rows])  # (P, K+1, 3) the follower's log replay
+    path_f = np.stack([windows[w].actors[n] for w, n in rows])  # (P, K+1, 3) the follower's log replay
     speed = np.stack([windows[w].actor_speed[n] for w, n in rows])  # (P, K+1)
     _, r_count, k1 = ego_v.shape
     v_max = max(windows[w].ego_path.shape[0] for w, _ in rows)
     vertices = np.full((p_count, v_max, 2), 1e9)  # padding far away: never nearest, never gathered
+    cum = np.empty((p_count, v_max))  # arc length of each vertex along the ego's path (padding: the last)
     for p, (w, _) in enumerate(rows):
-        vertices[p, : windows[w].ego_path.shape[0]] = windows[w].ego_path
-    vs, vlat, vtan = project_onto_paths(vertices, path[..., :2])  # (P, V)
+        path = windows[w].ego_path
+        vertices[p, : path.shape[0]] = path
+        cum[p, : path.shape[0]] = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+        cum[p, path.shape[0]:] = cum[p, path.shape[0] - 1]
+    vs, vlat, vtan = project_onto_paths(vertices, path_f[..., :2])  # (P, V)
     arc = np.stack([windows[w].ego_arc for w, _ in rows])[:, :, :-1]  # (P, R, K)
-    idx = np.empty(arc.shape, dtype=np.int64)
-    for p, (w, _) in enumerate(rows):  # arc lengths of the path's vertices are sorted: one searchsorted each
-        cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(windows[w].ego_path, axis=0).T))])
-        idx[p] = np.clip(np.searchsorted(cum, arc[p], side="right") - 1, 0, max(cum.size - 2, 0))
-        vertices[p, :, 0] = np.concatenate([cum, np.full(v_max - cum.size, np.inf)])  # reuse: vertex arc lengths
-    cum_all = vertices[..., 0]
+    n_vert = np.array([windows[w].ego_path.shape[0] for w, _ in rows])
+    idx = np.minimum(searchsorted_rows(cum, arc), np.maximum(n_vert - 2, 0)[:, None, None])
     rows_i = np.arange(p_count)[:, None, None]
-    c0, c1 = cum_all[rows_i, idx], cum_all[rows_i, np.minimum(idx + 1, v_max - 1)]
+    j1 = np.minimum(idx + 1, v_max - 1)
+    c0, c1 = cum[rows_i, idx], cum[rows_i, j1]
     with np.errstate(invalid="ignore", divide="ignore"):
         frac = np.clip(np.where(c1 > c0, (arc - c0) / (c1 - c0), 0.0), 0.0, 1.0)
-    j1 = np.minimum(idx + 1, v_max - 1)
     s = vs[rows_i, idx] + frac * (vs[rows_i, j1] - vs[rows_i, idx])
     lat = vlat[rows_i, idx] + frac * (vlat[rows_i, j1] - vlat[rows_i, idx])
     tangent = vtan[rows_i, idx] + frac * wrap_angle(vtan[rows_i, j1] - vtan[rows_i, idx])
@@ -163,7 +170,7 @@ def _react(windows: Sequence[WindowRollouts], rows: list[tuple[int, int]], half:
     desired = np.broadcast_to(speed[:, None, :-1], lead_s.shape)
     s_f, _ = follow_leaders(np.zeros((p_count, r_count)), np.broadcast_to(speed[:, :1], (p_count, r_count)), desired,
                             lead_s, np.nan_to_num(lead_v), np.broadcast_to(half[:, None], (p_count, r_count)), cfg.idm)
-    xy, yaw = follow_paths(path[..., :2], path[..., 2], s_f)  # (P, R, K, 2), (P, R, K)
+    xy, yaw = follow_paths(path_f[..., :2], path_f[..., 2], s_f)  # (P, R, K, 2), (P, R, K)
     return np.concatenate([xy, yaw[..., None]], axis=-1)
 
 
@@ -187,51 +194,64 @@ def rollout_outcomes(windows: Sequence[WindowRollouts], cfg: RolloutConfig) -> l
         rows.sort()
         half = np.array([(windows[wi].ego_size[0] + windows[wi].actor_size[n, 0]) / 2 for wi, n in rows])
     reactive_rows = np.round(_react(windows, rows, half, cfg), rnd) if rows else None
-    per_window: dict[int, list[int]] = {}
-    for p, (wi, _) in enumerate(rows):
-        per_window.setdefault(wi, []).append(p)
-    # Contact tests of all windows in one pass. Only actors that come near the ego's rollouts (their
-    # bounding box grown by both boxes' reach) take part; followers always do.
+    # Contact tests of all windows in one pass: every (window, rollout, actor) pair's first contact
+    # with the actors on their log, then the followers again in their reactive motion. Only actors
+    # that come near the ego's rollouts (their bounding box grown by both boxes' reach) are tested.
+    shapes = {e.shape for e in ego}
+    if len(shapes) > 1:
+        raise ValueError(f"rollout_outcomes: every window needs the same number of rollouts and steps, got {shapes}")
+    w_count = len(windows)
     r_count, k = ego[0].shape[:2] if ego else (0, 0)
-    ego_boxes = np.empty((len(windows), r_count, k, 5))
+    ego_arr = np.stack(ego) if ego else np.zeros((0, 0, 0, 3))
+    sizes = np.stack([np.broadcast_to(w.ego_size, (r_count, k, 2)) for w in windows]) if ego else np.zeros((0, 0, 0, 2))
+    ego_boxes = grow_boxes(np.concatenate([ego_arr, sizes], axis=-1), cfg.margin_m)  # (W, R, K, 5)
+    followers_of: dict[int, list[int]] = {}
+    for p, (wi, _) in enumerate(rows):
+        followers_of.setdefault(wi, []).append(p)
     relevant: list[np.ndarray] = []
     for wi, w in enumerate(windows):
-        ego_boxes[wi] = grow_boxes(np.concatenate([ego[wi], np.broadcast_to(w.ego_size, (r_count, k, 2))], axis=-1),
-                                   cfg.margin_m)
         reach = np.hypot(*ego_boxes[wi, 0, 0, 3:5]) / 2 + (np.hypot(w.actor_size[:, 0], w.actor_size[:, 1]) / 2)[:, None]
-        lo, hi = ego[wi][..., :2].min(axis=(0, 1)), ego[wi][..., :2].max(axis=(0, 1))
+        lo, hi = ego_arr[wi, ..., :2].min(axis=(0, 1)), ego_arr[wi, ..., :2].max(axis=(0, 1))
         with np.errstate(invalid="ignore"):
             near = ((actors[wi][..., 0] >= lo[0] - reach) & (actors[wi][..., 0] <= hi[0] + reach)
                     & (actors[wi][..., 1] >= lo[1] - reach) & (actors[wi][..., 1] <= hi[1] + reach)).any(axis=1)
-        near[[rows[p][1] for p in per_window.get(wi, [])]] = True
         relevant.append(np.flatnonzero(near))
     n_max = max((r.size for r in relevant), default=0)
-    log_boxes = np.full((len(windows), n_max, k, 5), np.nan)
+    log_boxes = np.full((w_count, n_max, k, 5), np.nan)
     for wi, w in enumerate(windows):
         idx = relevant[wi]
         log_boxes[wi, :idx.size, :, :3] = actors[wi][idx]
         log_boxes[wi, :idx.size, :, 3:] = w.actor_size[idx, None, :]
-    step_log, actor_log = first_contact_step(ego_boxes.reshape(-1, k, 5), np.repeat(log_boxes, r_count, axis=0))
-    step_log, actor_log = step_log.reshape(len(windows), r_count), actor_log.reshape(len(windows), r_count)
-    step, actor = step_log.copy(), actor_log.copy()
-    if per_window:
-        touched = sorted(per_window)
-        boxes = np.repeat(log_boxes[touched], r_count, axis=0).reshape(len(touched), r_count, n_max, k, 5)
-        for j, wi in enumerate(touched):
-            slot = {int(n): q for q, n in enumerate(relevant[wi])}
-            for p in per_window[wi]:
-                boxes[j, :, slot[rows[p][1]], :, :3] = reactive_rows[p]
-        s2, a2 = first_contact_step(ego_boxes[touched].reshape(-1, k, 5), boxes.reshape(-1, n_max, k, 5))
-        step[touched], actor[touched] = s2.reshape(len(touched), r_count), a2.reshape(len(touched), r_count)
-    for wi in range(len(windows)):  # back from the packed slots to the windows' actor indices
-        actor[wi] = np.where(actor[wi] >= 0, relevant[wi][np.maximum(actor[wi], 0)] if relevant[wi].size else -1, -1)
+    pair_log = contact_steps(ego_boxes, log_boxes)  # (W, R, N_max), K = never
+    pair = pair_log.copy()
+    if rows:
+        own = np.stack([ego_boxes[wi] for wi, _ in rows])  # (P, R, K, 5)
+        fol = np.concatenate([reactive_rows, np.broadcast_to(
+            np.stack([windows[wi].actor_size[n] for wi, n in rows])[:, None, None, :], reactive_rows.shape[:3] + (2,))],
+            axis=-1)  # (P, R, K, 5)
+        fol_steps = contact_steps(own.reshape(-1, 1, k, 5), fol.reshape(-1, 1, k, 5)).reshape(len(rows), r_count)
+        for p, (wi, n) in enumerate(rows):
+            slot = np.flatnonzero(relevant[wi] == n)
+            if slot.size:
+                pair[wi, :, slot[0]] = fol_steps[p]
+            else:  # far from every log-replay position: reactive motion stays behind its log
+                relevant[wi] = np.append(relevant[wi], n)
+                pair = np.concatenate([pair, np.full((w_count, r_count, 1), k, dtype=np.int64)], axis=2)
+                pair_log = np.concatenate([pair_log, np.full((w_count, r_count, 1), k, dtype=np.int64)], axis=2)
+                pair[wi, :, relevant[wi].size - 1] = fol_steps[p]
     out = []
-    for wi in range(len(windows)):
-        ps = per_window.get(wi, [])
+    for wi in range(w_count):
+        n = relevant[wi].size
+        first, first_log = pair[wi, :, :n].min(axis=1, initial=k), pair_log[wi, :, :n].min(axis=1, initial=k)
+        which = np.argmin(pair[wi, :, :n], axis=1) if n else np.zeros(r_count, dtype=np.int64)
+        touched = first < k
+        ps = followers_of.get(wi, [])
         out.append(RolloutOutcomes(
             ego=ego[wi], actors=actors[wi], followers=np.array([rows[p][1] for p in ps], dtype=np.int64),
             reactive=np.stack([reactive_rows[p] for p in ps], axis=1) if ps else np.zeros((r_count, 0, k, 3)),
-            contact_step=step[wi], contact_actor=actor[wi], contact_step_log_replay=step_log[wi]))
+            contact_step=np.where(touched, first, -1),
+            contact_actor=np.where(touched, relevant[wi][which] if n else -1, -1),
+            contact_step_log_replay=np.where(first_log < k, first_log, -1)))
     return out
 
 
