@@ -1,6 +1,6 @@
 """Prompt construction: history-only inputs -> Qwen chat messages.
 
-Templates live in ``ccot/labels/prompts/*.txt`` and are filled with ``str.format``. The only
+Templates live in ``ccot/prompts/*.txt`` (:mod:`ccot.prompts`) and are filled with ``str.format``. The only
 input type accepted is :class:`ccot.labels.inputs.WindowInput`, so the future cannot reach a
 prompt. Message layout (Qwen chat format, what ``processor.apply_chat_template`` takes):
 
@@ -14,26 +14,17 @@ prompt. Message layout (Qwen chat format, what ``processor.apply_chat_template``
 
 from __future__ import annotations
 
-from functools import cache
-from importlib import resources
 from typing import Any
 
 import numpy as np
 
 from ccot.constants import NUM_WAYPOINTS, WAYPOINT_DT_S
 from ccot.labels.inputs import WindowInput
-from ccot.labels.schema import check_variant, target_for_variant, target_to_json
+from ccot.labels.schema import VARIANT_SPECS, check_variant, target_for_variant, target_to_json
+from ccot.prompts import Message, image_paths, load_template
 
-Message = dict[str, Any]
-
-
-@cache
-def load_template(name: str) -> str:
-    """The text of ``prompts/<name>.txt``."""
-    path = resources.files("ccot.labels").joinpath("prompts", f"{name}.txt")
-    if not path.is_file():
-        raise FileNotFoundError(f"prompt template {name!r} not found at {path}")
-    return path.read_text(encoding="utf-8").strip()
+__all__ = ["answer_text", "build_messages", "image_paths", "leaf_rule", "load_template", "messages_for_variant",
+           "task_text", "user_text"]
 
 
 def _points(xy: np.ndarray) -> str:
@@ -80,7 +71,7 @@ def task_text(variant: str, prompt_params: dict[str, float | str]) -> str:
     params = {"num_waypoints": NUM_WAYPOINTS, "waypoint_dt": WAYPOINT_DT_S, **prompt_params}
     if "leaf_rule" not in params:
         params["leaf_rule"] = leaf_rule("cv_ttc", float(params["horizon"]), float(params["ttc_threshold"]))
-    return load_template(f"task_{check_variant(variant)}").format(**params)
+    return load_template(VARIANT_SPECS[check_variant(variant)].template).format(**params)
 
 
 def build_messages(
@@ -127,8 +118,3 @@ def messages_for_variant(record: dict[str, Any], variant: str, with_answer: bool
 def answer_text(record: dict[str, Any], variant: str) -> str:
     """The assistant text a record's target gives under ``variant``."""
     return target_to_json(target_for_variant(record["target"], variant), variant)
-
-
-def image_paths(messages: list[Message]) -> list[str]:
-    """Image paths of a message list, in order."""
-    return [item["image"] for m in messages for item in m["content"] if item.get("type") == "image"]

@@ -8,22 +8,23 @@
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from ccot.constants import NUM_WAYPOINTS
+
 Action = Literal["acc", "main", "dec"]
 RiskLevel = Literal["Safe", "Unsafe"]
 Position = Literal["front", "front-left", "left", "back-left", "back", "back-right", "right", "front-right"]
-Variant = Literal["full", "wo_cot", "wo_cf", "wo_meta"]
+
 
 ACTIONS: tuple[str, ...] = ("acc", "main", "dec")
 # Fixed order of the 9 leaves: short-term action major, long-term minor.
 LEAF_ORDER: tuple[tuple[str, str], ...] = tuple((s, lo) for s in ACTIONS for lo in ACTIONS)
 POSITIONS: tuple[str, ...] = ("front", "front-left", "left", "back-left", "back", "back-right", "right", "front-right")
-VARIANTS: tuple[str, ...] = ("full", "wo_cot", "wo_cf", "wo_meta")
-NUM_WAYPOINTS = 6
-WAYPOINT_DT_S = 0.5  # [s] between waypoints: 0.5 ... 3.0 s
+
 
 
 def _round2(value: float | None) -> float | None:
@@ -130,32 +131,56 @@ class WoMetaTarget(_Strict):
     action_planning: TrajectoryOnly
 
 
-VARIANT_MODELS: dict[str, type[_Strict]] = {
-    "full": CCoTTarget,
-    "wo_cot": WoCotTarget,
-    "wo_cf": WoCfTarget,
-    "wo_meta": WoMetaTarget,
+STAGES: tuple[str, ...] = ("scene", "critical", "risk", "counterfactual", "meta_action", "trajectory")
+_STAGE_KEYS = {"scene": "scene_description", "critical": "critical_objects", "risk": "risk_estimation",
+               "counterfactual": "counterfactual_reasoning"}
+
+
+@dataclass(frozen=True)
+class VariantSpec:
+    """One answer format: its schema, the C-CoT stages its answer holds, its task prompt and its name.
+
+    The registry :data:`VARIANT_SPECS` is the one place a variant is defined: the prompts
+    (``prompts/task_<name>.txt``), the answer projection (:func:`target_for_variant`), the parser's
+    expectations (``ccot.eval.parse``) and the tables' row names read it.
+    """
+
+    name: str
+    model: type[_Strict]
+    stages: tuple[str, ...]  # a subsequence of STAGES
+    label: str  # the paper's Table 2 row
+
+    @property
+    def template(self) -> str:
+        return f"task_{self.name}"
+
+
+VARIANT_SPECS: dict[str, VariantSpec] = {
+    "full": VariantSpec("full", CCoTTarget, STAGES, "Full Model"),
+    "wo_cot": VariantSpec("wo_cot", WoCotTarget, ("meta_action", "trajectory"), "w/o CoT"),
+    "wo_cf": VariantSpec("wo_cf", WoCfTarget, ("scene", "critical", "risk", "meta_action", "trajectory"),
+                         "w/o Counterfactual Reasoning"),
+    "wo_meta": VariantSpec("wo_meta", WoMetaTarget, ("scene", "critical", "risk", "counterfactual", "trajectory"),
+                           "w/o Meta-Action Abstraction"),
 }
+VARIANTS: tuple[str, ...] = tuple(VARIANT_SPECS)
+VARIANT_MODELS: dict[str, type[_Strict]] = {name: spec.model for name, spec in VARIANT_SPECS.items()}
 
 
 def check_variant(variant: str) -> str:
-    if variant not in VARIANT_MODELS:
-        raise ValueError(f"unknown target variant {variant!r}; expected one of {list(VARIANT_MODELS)}")
+    if variant not in VARIANT_SPECS:
+        raise ValueError(f"unknown target variant {variant!r}; expected one of {list(VARIANT_SPECS)}")
     return variant
 
 
 def target_for_variant(full_target: dict[str, Any], variant: str) -> dict[str, Any]:
-    """Derive an ablation's target dict from the ``full`` target dict (key order preserved)."""
-    check_variant(variant)
+    """Derive an ablation's target dict from the ``full`` target dict: the variant's stages, in order."""
+    stages = VARIANT_SPECS[check_variant(variant)].stages
     full = CCoTTarget.model_validate(full_target).model_dump(mode="json")
-    if variant == "full":
-        return full
-    if variant == "wo_cot":
-        return {"action_planning": full["action_planning"]}
-    if variant == "wo_cf":
-        return {k: v for k, v in full.items() if k != "counterfactual_reasoning"}
-    out = dict(full)
-    out["action_planning"] = {"trajectory": full["action_planning"]["trajectory"]}
+    out = {_STAGE_KEYS[s]: full[_STAGE_KEYS[s]] for s in stages if s in _STAGE_KEYS}
+    plan = full["action_planning"]
+    out["action_planning"] = ({"meta_action": plan["meta_action"]} if "meta_action" in stages else {}) | {
+        "trajectory": plan["trajectory"]}
     return out
 
 
