@@ -59,7 +59,7 @@ def test_tiny_model_drives_one_short_scenario_end_to_end(sim_root, tiny_model, t
     short = min((s for s in written if s.is_accident), key=lambda s: len(s.frames))
     out = tmp_path / "tiny"
     assert main(["closed-loop", f"data_root={root}", "policy=model", f"model.model_path={tiny_model}",
-                 "model.max_new_tokens=24", f"model.min_pixels={TINY_MIN_PIXELS}", f"model.max_pixels={TINY_MAX_PIXELS}",
+                 "model.max_new_tokens=16", "episode.accident_extra_s=0.0", f"model.min_pixels={TINY_MIN_PIXELS}", f"model.max_pixels={TINY_MAX_PIXELS}",
                  f"scenarios.keys=[{short.key}]", f"out_dir={out}", "progress=false"]) == 0
     (row,) = _rows(out)
     gens = [json.loads(line) for line in (out / "generations.jsonl").read_text().splitlines()]

@@ -149,4 +149,27 @@ def write_animation(trace: EpisodeTrace, cfg: AnimationConfig, title: str, path:
     return path
 
 
-__all__ = ["animate", "write_animation"]
+
+
+def write_index(out_dir: Path, rows: list[dict], title: str) -> Path:
+    """``animations/index.html``: one row per scenario with its figures and its GIF (relative links)."""
+    import html
+
+    cols = ("twin", "trajectory_class", "collision", "collision_type", "ncap_score", "progress", "min_ttc_s", "unparseable")
+    head = "".join(f"<th>{c}</th>" for c in ("scenario", *cols, "animation"))
+    body = []
+    for r in rows:
+        gif = f"{r['scenario_type']}__{r['name']}.gif"
+        cells = "".join(f"<td>{html.escape(str(r.get(c)))}</td>" for c in cols)
+        body.append(f"<tr><td>{html.escape(r['scenario'])}</td>{cells}"
+                    f"<td><a href=\"{gif}\"><img src=\"{gif}\" width=\"360\"></a></td></tr>")
+    text = (f"<!doctype html><html><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title></head><body>"
+            f"<h1>{html.escape(title)}</h1><table border=\"1\" cellspacing=\"0\" cellpadding=\"3\"><tr>{head}</tr>"
+            + "\n".join(body) + "</table></body></html>\n")
+    path = Path(out_dir) / "animations" / "index.html"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+__all__ = ["animate", "write_animation", "write_index"]

@@ -40,7 +40,7 @@ import numpy as np
 from omegaconf import DictConfig
 
 from ccot import __version__
-from ccot.closedloop.animation import write_animation
+from ccot.closedloop.animation import write_animation, write_index
 from ccot.closedloop.config import ClosedLoopConfig
 from ccot.closedloop.metrics import episode_metrics, summarize
 from ccot.closedloop.observe import Observer
@@ -336,6 +336,8 @@ def run_closed_loop(cfg: ClosedLoopConfig, *, resolved: dict[str, Any] | None = 
                    **summarize(rows), "protocol": card}
         _write_json(out / "summary.json", summary, indent=2)
         write_closed_loop_tables([(cfg.row_label, summary)], out)
+        if cfg.animation.enabled:
+            write_index(out, rows, f"ccot closed-loop: {cfg.row_label} ({cfg.agents} agents)")
         with open(out / "closed_loop.log", "a", encoding="utf-8") as fh:
             fh.write("\n".join(log_lines) + "\n")
     summary["_timing"] = {"elapsed_s": elapsed, "scenarios_run": done}
