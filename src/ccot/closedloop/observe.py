@@ -30,6 +30,7 @@ import numpy as np
 
 from ccot.closedloop.config import ClosedLoopConfig
 from ccot.closedloop.world import World
+from ccot.constants import DT_S
 from ccot.data.types import CAMERAS, ActorTracks, Calibration, EgoTrack, Scenario, ScenarioMeta, ScenarioRef
 from ccot.geometry import carla_to_right_handed, follow_paths, project_onto_paths
 from ccot.labels.build import make_records
@@ -130,7 +131,7 @@ class Observer:
         route, route_yaw = w.route_xy[b][None], w.route_yaw[b][None]
         s_now = float(project_onto_paths(w.e_xy[b, k][None, None], route)[0][0, 0])
         delta = w.script_e_arc[b, k + 1 : k + kk + 1] - w.script_e_arc[b, k]
-        reach = 3.0 * max(float(w.e_speed[b, k]), float(w.s_speed[b].max(initial=0.0)), self.labeller.tree.v_max_mps) + 30.0
+        reach = kk * DT_S * max(float(w.e_speed[b, k]), self.labeller.tree.v_max_mps) + 30.0  # beyond any leaf's reach
         tail = s_now + float(delta[-1]) + TAIL_STEP_M * np.arange(1, int(np.ceil(reach / TAIL_STEP_M)) + 1)
         xy, yaw = follow_paths(route, route_yaw, np.concatenate([s_now + delta, tail])[None])
         speed = np.concatenate([np.hypot(*w.script_e_velocity[b, k + 1 : k + kk + 1].T), np.full(tail.size, 0.0)])
