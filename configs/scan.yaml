@@ -1,6 +1,9 @@
 # ccot scan data_root=DIR : load every scenario of a DeepAccident root and report broken ones.
+#   ccot scan data_root=/data/DeepAccident_data report=outputs/scan.json
+#   ccot scan data_root=outputs/sim loader.agent=infrastructure     # the fixed rig's view
 defaults:
   - loader: default
   - _self_
 data_root: ???   # a DeepAccident root (flat or train/val/test layout), real or simulated
+report: null     # also write the full report (every skipped scenario, count and note) as JSON here
 progress: true

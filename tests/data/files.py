@@ -34,6 +34,12 @@ ROW_MOVING = ("car -11.322061738492891 -1.1220229654831542 -1.3597587620497014 6
 SELF_ROW = "car -0.0026 -1.4e-05 -1.2216 4.674 1.812 1.442 0.0 0.00344 -5.6167 -100 1394 False"
 
 
+def with_frame_count(meta: str, saved_frames: int) -> str:
+    """``meta`` with token 9 of line 1 (N simulated frames) set to ``saved_frames + 10``."""
+    head, rest = meta.split("\n", 1)
+    return head.rsplit(" ", 1)[0] + f" {saved_frames + 10}\n" + rest
+
+
 def pose(x: float, y: float, z: float, yaw_lh: float) -> np.ndarray:
     """4x4 CARLA-frame transform with a yaw about z."""
     c, s = np.cos(yaw_lh), np.sin(yaw_lh)
@@ -62,11 +68,15 @@ def write_scenario(
     agent: str = "ego_vehicle",
     header: str = "0.0034441 -5.6166797",
 ) -> Path:
-    """Write one scenario; the same rows in every frame unless the caller edits the files after."""
+    """Write one scenario; the same rows in every frame unless the caller edits the files after.
+
+    The default meta file says ``num_frames + 10`` simulated frames (meta token 9), as the real
+    files do for their saved frame count.
+    """
     type_dir = root / scenario_type
     (type_dir / "meta").mkdir(parents=True, exist_ok=True)
     if meta is None:
-        meta = ACCIDENT_META if scenario_type.endswith("accident") else NORMAL_META
+        meta = with_frame_count(ACCIDENT_META if scenario_type.endswith("accident") else NORMAL_META, num_frames)
     (type_dir / "meta" / f"{name}.txt").write_text(meta)
     rows = [SELF_ROW, ROW_STATIC, ROW_MOVING] if rows is None else rows
     label = type_dir / agent / "label" / name

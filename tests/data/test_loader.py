@@ -96,7 +96,7 @@ def test_finite_difference_handles_gaps():
 
 
 def test_meta_parsed(tmp_path):
-    write_scenario(tmp_path)
+    write_scenario(tmp_path, num_frames=56)  # the meta example's N = 66 simulated frames: 56 saved
     m = _load(tmp_path).meta
     assert (m.weather, m.time_of_day, m.road_type) == ("MidRain", "Sunset", "four-way junction")
     assert m.colliding_ids == (2675, 2671) and m.colliding_classes == ("car", "car")
@@ -295,3 +295,239 @@ def test_scan_skips_and_counts_broken_scenarios(tmp_path):
     ref, reason = report.skipped[0]
     assert ref.scenario_type == "type1_subtype1_accident" and "4 tokens; expected 13" in reason
     assert "skipped (broken)  1" in report.summary()
+
+
+# ---------------------------------------------------------------------------------------------
+# Faults a real download contains (issue 9): each is either read correctly and counted, or an
+# error naming the file, never a silently wrong result.
+
+
+def test_non_utf8_byte_in_a_label_file_names_file_and_line_and_scan_skips_only_that_scenario(tmp_path):
+    write_scenario(tmp_path)
+    write_scenario(tmp_path, scenario_type="type1_subtype1_normal")
+    path = _label_file(tmp_path, 4)
+    raw = path.read_bytes().split(b"\n")
+    raw[2] = raw[2].replace(b"car", b"c\xe9r", 1)  # one Latin-1 byte on line 3
+    path.write_bytes(b"\n".join(raw))
+    with pytest.raises(DataError, match=rf"{path.name}:3: byte 0xe9 at offset \d+ is not UTF-8 text; expected a "
+                                        "plain-text label file"):
+        load_scenario(discover_scenarios(tmp_path)[0])
+    report = scan_dataset(tmp_path, progress=False)
+    assert [r.scenario_type for r in report.loaded] == ["type1_subtype1_normal"]
+    (ref, reason), = report.skipped
+    assert ref.scenario_type == "type1_subtype1_accident" and path.name in reason and "not UTF-8" in reason
+    assert "skipped (broken)  1" in report.summary()
+
+
+def test_non_utf8_byte_in_a_meta_file(tmp_path):
+    write_scenario(tmp_path)
+    meta = tmp_path / "type1_subtype1_accident/meta" / f"{NAME}.txt"
+    meta.write_bytes(meta.read_bytes().replace(b"four-way", b"four\xffway"))
+    with pytest.raises(DataError, match=rf"meta/{NAME}.txt:4: byte 0xff .* expected a plain-text 7-line meta file"):
+        _load(tmp_path)
+    assert len(scan_dataset(tmp_path, progress=False).skipped) == 1
+
+
+def test_scan_catches_an_undecodable_file_the_loader_did_not_check(tmp_path, monkeypatch):
+    # Defence in depth: a UnicodeDecodeError from any reader is a skipped, counted scenario, not a crash.
+    import ccot.data.scan as scan
+
+    write_scenario(tmp_path)
+
+    def undecodable(ref, cfg):
+        return b"\xff".decode("utf-8")
+
+    monkeypatch.setattr(scan, "load_scenario", undecodable)
+    report = scan.scan_dataset(tmp_path, progress=False)
+    (ref, reason), = report.skipped
+    assert "is not UTF-8 text" in reason and ref.name == NAME
+
+
+def _set_row_velocity(root, frames, vx="nan", vy="nan", row=ROW_MOVING):
+    for f in frames:
+        path = _label_file(root, f)
+        parts = row.split(" ")
+        parts[8], parts[9] = vx, vy
+        path.write_text(path.read_text().replace(row, " ".join(parts)))
+    return _label_file(root, frames[0])
+
+
+def test_nan_stored_velocity_is_kept_as_missing_and_unused_by_default(tmp_path):
+    write_scenario(tmp_path)
+    _set_row_velocity(tmp_path, [2, 5])
+    sc = _load(tmp_path)
+    i = sc.actors.index_of(1339)
+    assert np.isnan(sc.actors.stored_velocity[i, [1, 4]]).all()
+    assert np.isfinite(sc.actors.stored_velocity[i, [0, 2, 3, 5, 6, 7]]).all()
+    assert np.isfinite(sc.actors.velocity[i]).all()  # recomputed from positions, NaN never used
+    assert sc.nan_velocity_lines == 2
+
+
+def test_nan_stored_velocity_is_an_error_where_stored_velocities_are_used(tmp_path):
+    write_scenario(tmp_path)
+    path = _set_row_velocity(tmp_path, [3])
+    with pytest.raises(DataError, match=rf"{path.name}:4: stored velocity of object 1339 is NaN and "
+                                        "loader.velocity_source=stored uses it"):
+        _load(tmp_path, velocity_source="stored")
+
+
+def test_nan_stored_velocity_of_an_isolated_sample_is_an_error(tmp_path):
+    # Actor 1339 only in frame 3: no neighbour to difference with, so its stored velocity is used.
+    write_scenario(tmp_path, rows=[SELF_ROW, ROW_STATIC])
+    path = _label_file(tmp_path, 3)
+    lonely = ROW_MOVING.replace("-1.9075593327095062 3.166942064036916", "nan nan")
+    path.write_text(path.read_text() + lonely + "\n")
+    with pytest.raises(DataError, match=rf"{path.name}:4: stored velocity of object 1339 is NaN and this actor's "
+                                        "sample has no neighbouring frame"):
+        _load(tmp_path)
+    path.write_text(path.read_text().replace("nan nan", "1.0 2.0"))
+    sc = _load(tmp_path)
+    np.testing.assert_allclose(sc.actors.velocity[sc.actors.index_of(1339), 2], [1.0, -2.0])
+
+
+def test_nan_velocity_of_a_static_prop_and_of_the_header(tmp_path):
+    write_scenario(tmp_path, header="nan nan")
+    _set_row_velocity(tmp_path, range(1, 9), row=ROW_STATIC)
+    sc = _load(tmp_path)
+    assert np.isnan(sc.ego.stored_velocity).all() and np.isfinite(sc.ego.velocity).all()
+    assert sc.nan_velocity_lines == 16  # 8 headers + 8 prop rows
+    with pytest.raises(DataError, match=rf"{NAME}_001.txt:1: the agent's stored velocity \(header vx vy\) is NaN"):
+        _load(tmp_path, velocity_source="stored")
+    write_scenario(tmp_path)  # finite headers again; the prop's NaN is never used (props stand still)
+    _set_row_velocity(tmp_path, range(1, 9), row=ROW_STATIC)
+    sc = _load(tmp_path, velocity_source="stored")
+    assert np.all(sc.actors.velocity[sc.actors.index_of(20017)] == 0.0)
+
+
+@pytest.mark.parametrize("bad", ["inf", "-inf"])
+def test_infinite_stored_velocity_is_still_an_error(tmp_path, bad):
+    write_scenario(tmp_path)
+    path = _set_row_velocity(tmp_path, [3], vx=bad, vy="0.0")
+    with pytest.raises(DataError, match=rf"{path.name}:4: token 9 is '{bad}'; expected a finite number or nan"):
+        _load(tmp_path)
+
+
+def test_blank_lines_and_an_extra_trailing_newline_are_ignored_and_counted(tmp_path):
+    write_scenario(tmp_path)
+    path = _label_file(tmp_path, 3)
+    lines = path.read_text().split("\n")
+    lines.insert(2, "")
+    path.write_text("\n".join(lines) + "\n")  # one blank line inside, one extra trailing newline
+    _label_file(tmp_path, 6).write_text(_label_file(tmp_path, 6).read_text() + "  \n")  # a whitespace-only line
+    sc = _load(tmp_path)
+    assert sc.blank_label_lines == 3
+    assert len(sc.actors) == 2 and sc.actors.present.all()
+    report = scan_dataset(tmp_path, progress=False)
+    assert len(report.loaded) == 1 and not report.skipped
+    assert report.blank_label_lines == {f"type1_subtype1_accident/{NAME}": 3}
+    assert "blank label lines ignored              3  (in 1 scenarios)" in report.summary()
+
+
+def test_a_blank_first_line_is_an_error(tmp_path):
+    write_scenario(tmp_path)
+    path = _label_file(tmp_path, 2)
+    path.write_text("\n" + path.read_text())
+    with pytest.raises(DataError, match=rf"{path.name}:1: blank first line; expected the 'vx vy' header"):
+        _load(tmp_path)
+
+
+def test_ccot_scan_reports_nan_velocities_and_blank_lines_and_keeps_the_scenarios(tmp_path, capsys):
+    from ccot.cli import main
+
+    write_scenario(tmp_path)
+    write_scenario(tmp_path, scenario_type="type1_subtype1_normal")
+    _set_row_velocity(tmp_path, [1, 2, 3])
+    path = _label_file(tmp_path, 5)
+    path.write_text(path.read_text() + "\n\n")
+    assert main(["scan", f"data_root={tmp_path}", "progress=false"]) == 0
+    out = capsys.readouterr().out
+    assert "loaded            2" in out and "skipped (broken)  0" in out
+    assert "blank label lines ignored              2  (in 1 scenarios)" in out
+    assert "stored velocities NaN (kept missing)   3 lines  (in 1 scenarios" in out
+    assert f"NAN VELOCITY type1_subtype1_accident/{NAME}: 3 label lines" in out
+
+
+def test_last_frame_missing_in_an_accident_is_detected_from_the_meta_frame_count(tmp_path):
+    write_scenario(tmp_path, num_frames=8)  # meta: N = 18 simulated, 8 saved
+    _label_file(tmp_path, 8).unlink()
+    with pytest.raises(DataError, match=r"ego_vehicle label files end at frame 007 but meta token 9 says N=18 "
+                                        r"simulated frames, i.e. 8 saved frames \(N - 10\): the final frame\(s\) are "
+                                        r"missing, so the collision frame .* is unknown"):
+        _load(tmp_path)
+    report = scan_dataset(tmp_path, progress=False)
+    assert len(report.skipped) == 1 and "final frame(s) are missing" in report.skipped[0][1]
+    # Opting out trusts the files and says so.
+    sc = _load(tmp_path, check_last_frame=False)
+    assert sc.collision_frame == 7 and "end at frame 007" in sc.notes[0]
+
+
+def test_frame_count_mismatch_in_a_normal_recording_is_counted_not_fatal(tmp_path):
+    write_scenario(tmp_path, scenario_type="type1_subtype1_normal", num_frames=9)
+    _label_file_normal = tmp_path / "type1_subtype1_normal/ego_vehicle/label" / NAME / f"{NAME}_009.txt"
+    _label_file_normal.unlink()
+    report = scan_dataset(tmp_path, progress=False)
+    assert len(report.loaded) == 1 and len(report.notes) == 1
+    assert "end at frame 008 but meta token 9 says N=19" in report.summary()
+
+
+def test_more_frames_than_the_meta_file_says_is_an_error_in_an_accident(tmp_path):
+    from tests.data.files import ACCIDENT_META, with_frame_count
+
+    write_scenario(tmp_path, num_frames=8, meta=with_frame_count(ACCIDENT_META, 7))
+    with pytest.raises(DataError, match="end at frame 008 .* there are more frames than the meta file says"):
+        _load(tmp_path)
+
+
+def test_stray_four_digit_frame_file_is_an_error(tmp_path):
+    write_scenario(tmp_path, num_frames=10)
+    folder = _label_file(tmp_path, 10).parent
+    (folder / f"{NAME}_0010.txt").write_text("0 0\n")
+    with pytest.raises(DataError, match=rf"{NAME}_0010.txt: frame file name needs exactly 3 digits "
+                                        rf"\({NAME}_NNN.txt\); it duplicates frame 10 \({NAME}_010.txt\)"):
+        _load(tmp_path)
+    (folder / f"{NAME}_0010.txt").rename(folder / f"{NAME}_11.txt")
+    with pytest.raises(DataError, match=rf"{NAME}_11.txt: frame file name needs exactly 3 digits"):
+        _load(tmp_path)
+
+
+@pytest.mark.parametrize("key, line", [("road_type", 4), ("another_vehicle_spawn_side", 5),
+                                       ("ego_vehicle_direction", 6), ("other_vehicle_direction", 7)])
+def test_empty_meta_value_is_an_error(tmp_path, key, line):
+    from tests.data.files import ACCIDENT_META, with_frame_count
+
+    meta = "\n".join(f" {key}:" if ln.startswith(f" {key}:") else ln
+                     for ln in with_frame_count(ACCIDENT_META, 8).split("\n"))
+    write_scenario(tmp_path, meta=meta)
+    with pytest.raises(DataError, match=rf"{NAME}.txt:{line}: '{key}:' has no value; expected"):
+        _load(tmp_path)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("loader.min_frames=six", r"loader.min_frames='six': Input should be a valid integer"),
+    ("loader.min_frames=1", r"loader.min_frames=1: Input should be greater than or equal to 2"),
+    ("loader.velocity_source=foo", r"loader.velocity_source='foo': Input should be 'recomputed' or 'stored'"),
+    ("loader.agent=bus", r"loader.agent='bus': Input should be 'ego_vehicle', 'other_vehicle'"),
+    ("loader.check_last_frame=no", r"loader.check_last_frame='no': Input should be a valid boolean"),
+    ("loader.cameras=[Camera_Top]", r"loader.cameras.0='Camera_Top': Input should be 'Camera_Front'"),
+    ("+loader.min_frame=6", r"loader.min_frame=6: Extra inputs are not permitted"),
+])
+def test_loader_config_is_validated_naming_key_and_expectation(override, message):
+    from ccot.config import ConfigError, compose
+
+    with pytest.raises(ConfigError, match=message):
+        LoaderConfig.from_cfg(compose("scan", ["data_root=x", override]).loader)
+
+
+def test_loader_config_from_the_yaml_is_the_default():
+    from ccot.config import compose
+
+    assert LoaderConfig.from_cfg(compose("scan", ["data_root=x"]).loader) == LoaderConfig()
+    assert LoaderConfig.from_cfg({"min_frames": 8}) == LoaderConfig(min_frames=8)
+
+
+def test_ccot_scan_refuses_a_bad_loader_value_before_reading(tmp_path):
+    from ccot.cli import main
+    from ccot.config import ConfigError
+
+    with pytest.raises(ConfigError, match="loader.min_frames='six'"):
+        main(["scan", f"data_root={tmp_path / 'nowhere'}", "loader.min_frames=six"])

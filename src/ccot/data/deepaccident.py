@@ -15,9 +15,12 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt
 
+from ccot.config import validate_config
 from ccot.data.calib import load_calibration
 from ccot.data.errors import DataError
 from ccot.data.types import (
@@ -26,6 +29,8 @@ from ccot.data.types import (
     CLASSES,
     DEFAULT_EGO_SIZE_M,
     DT_S,
+    FIXED_RIG_AGENTS,
+    SAVED_FRAMES_OFFSET,
     STATIC_ID_MIN,
     TIMES_OF_DAY,
     WEATHERS,
@@ -54,7 +59,9 @@ class LoaderConfig:
     """How to read a scenario.
 
     Attributes:
-        agent: the viewing agent whose label files and pose define the ego.
+        agent: the viewing agent whose label files and pose define the ego. ``infrastructure``
+            (the fixed sensor rig at the junction) can be read, but it has no ego motion, so
+            ``ccot build`` refuses it as an agent (see :func:`ccot.data.scan.iter_scenarios`).
         velocity_source: ``recomputed`` (central differences of the 10 Hz world tracks, the
             default because the frame of the stored vx, vy is disputed) or ``stored``
             (the files' vx, vy, read as CARLA world axes).
@@ -63,6 +70,10 @@ class LoaderConfig:
         min_frames: scenarios with fewer label files are refused (the official split script
             drops those with 5 or fewer).
         cameras: cameras whose calibration is required and whose image paths are listed.
+        check_last_frame: an accident recording must end at frame N - 10 (N = meta token 9, the
+            simulated frame count); otherwise its final frame is lost (or an extra one is there)
+            and the collision frame would shift, so the scenario is refused. False trusts the
+            files' last frame and only notes the mismatch.
     """
 
     agent: str = "ego_vehicle"
@@ -70,6 +81,7 @@ class LoaderConfig:
     collision_frame_offset: int = 0
     min_frames: int = 6
     cameras: tuple[str, ...] = CAMERAS
+    check_last_frame: bool = True
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS:
@@ -83,12 +95,50 @@ class LoaderConfig:
             raise ValueError(f"LoaderConfig.min_frames={self.min_frames}; needs at least 2 frames")
 
     @classmethod
-    def from_cfg(cls, cfg) -> LoaderConfig:
-        """Build from a Hydra/dict config node with the same keys (missing keys keep defaults)."""
-        kwargs = {k: cfg[k] for k in ("agent", "velocity_source", "collision_frame_offset", "min_frames") if k in cfg}
-        if "cameras" in cfg:
-            kwargs["cameras"] = tuple(cfg["cameras"])
+    def from_cfg(cls, cfg, where: str = "loader.") -> LoaderConfig:
+        """Build from a Hydra/dict config node with the same keys (missing keys keep defaults).
+
+        Raises:
+            ccot.config.ConfigError: a wrong-typed or out-of-range value, naming ``<where><key>``,
+                what was expected and what was given (``min_frames=six``, ``velocity_source=foo``).
+        """
+        settings = validate_config(cfg, LoaderSettings, where=where)
+        kwargs = settings.model_dump(exclude_unset=True)
+        if "cameras" in kwargs:
+            kwargs["cameras"] = tuple(kwargs["cameras"])
         return cls(**kwargs)
+
+
+class LoaderSettings(BaseModel):
+    """The ``loader`` config node (``configs/loader/default.yaml``), checked before any file is read.
+
+    Keys left out keep :class:`LoaderConfig`'s defaults.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    agent: Literal[AGENTS] = None  # type: ignore[valid-type,assignment]
+    velocity_source: Literal["recomputed", "stored"] = None  # type: ignore[assignment]
+    collision_frame_offset: StrictInt = None  # type: ignore[assignment]
+    min_frames: StrictInt = Field(None, ge=2)  # type: ignore[assignment]
+    cameras: list[Literal[CAMERAS]] = None  # type: ignore[valid-type,assignment]
+    check_last_frame: StrictBool = None  # type: ignore[assignment]
+
+
+def read_text_file(path: Path, what: str) -> str:
+    """A text file's content, decoded as UTF-8 (DeepAccident's files are ASCII).
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist (callers say which file was expected).
+        DataError: a byte that is not UTF-8, naming the file, its line and the byte's offset.
+    """
+    raw = path.read_bytes()
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = raw.count(b"\n", 0, err.start) + 1
+        raise DataError(path, f"byte 0x{raw[err.start]:02x} at offset {err.start} is not UTF-8 text; expected a "
+                              f"plain-text {what}", line=line) from None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -107,7 +157,7 @@ def _read_split_files(root: Path) -> dict[tuple[str, str], str]:
             path = folder / f"{split}.txt"
             if not path.is_file():
                 continue
-            for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+            for lineno, line in enumerate(read_text_file(path, "split file").splitlines(), start=1):
                 if not line.strip():
                     continue
                 parts = line.split()
@@ -168,17 +218,30 @@ def _split_preset(preset: str, path: Path) -> tuple[str, str]:
                           f"and time in {TIMES_OF_DAY}", line=1)
 
 
+_META_EXAMPLES = {  # what a value of each keyed meta line looks like (format reference, section 5)
+    "colliding agents": "two roles such as 'ego other' or 'none none'",
+    "agents id": "four CARLA ids (ego, ego_behind, other, other_behind)",
+    "road_type": "'four-way junction' or 'three-way junction'",
+    "another_vehicle_spawn_side": "left, right or opposite",
+    "ego_vehicle_direction": "straight, left or right",
+    "other_vehicle_direction": "straight, left or right",
+}
+
+
 def _keyed_line(lines: list[str], index: int, key: str, path: Path) -> str:
     line = lines[index].strip()
     if not line.startswith(key + ":"):
         raise DataError(path, f"expected a line starting with '{key}:', got {lines[index]!r}", line=index + 1)
-    return line[len(key) + 1 :].strip()
+    value = line[len(key) + 1 :].strip()
+    if not value:
+        raise DataError(path, f"'{key}:' has no value; expected {_META_EXAMPLES[key]}", line=index + 1)
+    return value
 
 
 def parse_meta(path: Path, name: str) -> ScenarioMeta:
     """Parse ``meta/<scenario>.txt`` (7 lines, see the format reference)."""
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_text_file(path, "7-line meta file")
     except FileNotFoundError:
         raise DataError(path, "meta file missing (expected the 7-line scenario meta file)") from None
     lines = text.splitlines()
@@ -248,13 +311,31 @@ def parse_meta(path: Path, name: str) -> ScenarioMeta:
 # Label files
 
 
+FRAME_DIGITS = 3  # frame numbers in file names: exactly three digits, 1-based (``_001`` ...)
+
+
 def _frame_files(folder: Path, name: str, suffix: str) -> dict[int, Path]:
+    """``frame number -> path`` of ``<name>_NNN<suffix>`` in ``folder``.
+
+    Raises:
+        DataError: a frame file whose number does not have exactly three digits (``_0010`` beside
+            ``_010`` would be a second frame 10: the maintainers' converter reads ``int(NNN)``).
+    """
     pattern = re.compile(rf"^{re.escape(name)}_(\d+){re.escape(suffix)}$")
     out: dict[int, Path] = {}
-    for p in folder.iterdir():
+    odd: list[Path] = []
+    for p in sorted(folder.iterdir()):
         m = pattern.match(p.name)
-        if m:
+        if m is None:
+            continue
+        if len(m.group(1)) != FRAME_DIGITS:
+            odd.append(p)
+        else:
             out[int(m.group(1))] = p
+    for p in odd:
+        number = int(pattern.match(p.name).group(1))  # type: ignore[union-attr]
+        clash = f"; it duplicates frame {number} ({out[number].name})" if number in out else ""
+        raise DataError(p, f"frame file name needs exactly {FRAME_DIGITS} digits ({name}_NNN{suffix}){clash}")
     return out
 
 
@@ -279,63 +360,76 @@ def list_label_frames(ref: ScenarioRef, agent: str, min_frames: int) -> tuple[np
 class LabelRows:
     """All label rows of one agent's recording, one array entry per object row."""
 
-    header_velocity: np.ndarray  # (T, 2) line 1 vx, vy as stored (CARLA axes)
+    header_velocity: np.ndarray  # (T, 2) line 1 vx, vy as stored (CARLA axes), NaN where stored so
     frame_index: np.ndarray  # (R,) index into the recording's frames
     line: np.ndarray  # (R,) 1-based line number in its file
     category: np.ndarray  # (R,) str
     xyz: np.ndarray  # (R, 3) box centre, LiDAR frame (left-handed)
     lwh: np.ndarray  # (R, 3)
     yaw: np.ndarray  # (R,) LiDAR frame
-    velocity: np.ndarray  # (R, 2) as stored
+    velocity: np.ndarray  # (R, 2) as stored, NaN where stored so
     ids: np.ndarray  # (R,) int64
     num_lidar_pts: np.ndarray  # (R,) int64
     visible: np.ndarray  # (R,) bool
+    blank_lines: int = 0  # blank lines after the headers, ignored
+
+    @property
+    def nan_velocity_lines(self) -> int:
+        """Headers and object rows whose stored vx or vy is NaN."""
+        return int(np.isnan(self.header_velocity).any(axis=1).sum() + np.isnan(self.velocity).any(axis=1).sum())
 
 
-def _locate_bad_number(rows: list[list[str]], cols: slice, paths: list[Path], fidx: list[int], lines: list[int]):
-    for r, tokens in enumerate(rows):
-        for c in range(cols.start, cols.stop):
-            try:
-                value = float(tokens[c])
-            except ValueError:
-                raise DataError(paths[fidx[r]], f"token {c + 1} {tokens[c]!r} is not a number", line=lines[r]) from None
-            if not np.isfinite(value):
-                raise DataError(paths[fidx[r]], f"token {c + 1} is {tokens[c]!r}; expected a finite number",
-                                line=lines[r])
+def _check_finite(numbers: np.ndarray, rows: list[list[str]], paths: list[Path], fidx: list[int],
+                  lines: list[int]) -> None:
+    """Positions, sizes and yaws must be finite; stored vx, vy may be NaN (kept as missing), never inf."""
+    bad = ~np.isfinite(numbers)
+    bad[:, 7:9] &= ~np.isnan(numbers[:, 7:9])
+    if bad.any():
+        r, c = (int(i) for i in np.argwhere(bad)[0])
+        allowed = "a finite number or nan" if c in (7, 8) else "a finite number"
+        raise DataError(paths[fidx[r]], f"token {c + 2} is {rows[r][c + 1]!r}; expected {allowed}", line=lines[r])
 
 
 def parse_label_files(paths: list[Path]) -> LabelRows:
     """Parse one agent's label files in one pass into numpy arrays.
 
+    Blank lines after the header (an extra trailing newline is one) are ignored and counted. A
+    stored velocity (header or row vx, vy) may be ``nan``: it is kept as NaN and only an error
+    where it would be used (see :func:`load_scenario`).
+
     Raises:
-        DataError: naming the file and line of a wrong token count, a non-number, NaN or inf,
-            an unknown class, a bad visibility flag or id.
+        DataError: naming the file and line of a byte that is not UTF-8, a blank or malformed
+            header, a wrong token count, a non-number, NaN or inf (NaN is allowed in vx, vy), an
+            unknown class, a bad visibility flag or id.
     """
     header = np.empty((len(paths), 2), dtype=np.float64)
     rows: list[list[str]] = []
     fidx: list[int] = []
     lines: list[int] = []
+    blank = 0
     for i, path in enumerate(paths):
-        text = path.read_text(encoding="utf-8")
-        file_lines = text.split("\n")
+        file_lines = read_text_file(path, "label file").split("\n")
         if file_lines and file_lines[-1] == "":
-            file_lines.pop()
+            file_lines.pop()  # the newline that ends the last line
         if not file_lines:
             raise DataError(path, "empty label file; expected a 'vx vy' header line", line=1)
         head = file_lines[0].split()
+        if not head:
+            raise DataError(path, "blank first line; expected the 'vx vy' header (the agent's own velocity)", line=1)
         if len(head) != 2:
             raise DataError(path, f"header has {len(head)} tokens; expected 2 ('vx vy')", line=1)
         try:
             header[i] = (float(head[0]), float(head[1]))
         except ValueError:
             raise DataError(path, f"header {file_lines[0]!r} is not two numbers", line=1) from None
-        if not np.all(np.isfinite(header[i])):
-            raise DataError(path, f"header {file_lines[0]!r} holds NaN or inf", line=1)
+        if np.isinf(header[i]).any():
+            raise DataError(path, f"header {file_lines[0]!r} holds inf; expected finite numbers or nan", line=1)
         for j, line in enumerate(file_lines[1:], start=2):
             tokens = line.split()
+            if not tokens:
+                blank += 1
+                continue
             if len(tokens) != _LABEL_TOKENS:
-                if not tokens:
-                    raise DataError(path, "empty line; expected a 13-token object row", line=j)
                 raise DataError(path, f"{len(tokens)} tokens; expected {_LABEL_TOKENS} "
                                       "(class x y z l w h yaw vx vy id num_lidar_pts visible)", line=j)
             rows.append(tokens)
@@ -345,10 +439,15 @@ def parse_label_files(paths: list[Path]) -> LabelRows:
     try:
         numbers = table[:, 1:10].astype(np.float64)
     except ValueError:
-        _locate_bad_number(rows, slice(1, 10), paths, fidx, lines)
+        for r, tokens in enumerate(rows):
+            for c in range(1, 10):
+                try:
+                    float(tokens[c])
+                except ValueError:
+                    raise DataError(paths[fidx[r]], f"token {c + 1} {tokens[c]!r} is not a number",
+                                    line=lines[r]) from None
         raise
-    if not np.all(np.isfinite(numbers)):
-        _locate_bad_number(rows, slice(1, 10), paths, fidx, lines)
+    _check_finite(numbers, rows, paths, fidx, lines)
     category = table[:, 0]
     unknown = ~np.isin(category, CLASSES)
     if unknown.any():
@@ -382,6 +481,7 @@ def parse_label_files(paths: list[Path]) -> LabelRows:
         ids=ids,
         num_lidar_pts=pts,
         visible=vis_token == "True",
+        blank_lines=blank,
     )
 
 
@@ -432,6 +532,17 @@ def finite_difference_velocity(xy: np.ndarray, present: np.ndarray, dt: float = 
     return vel, defined
 
 
+def _refuse_nan_in_use(used: np.ndarray, stored: np.ndarray, actor: np.ndarray, frame: np.ndarray, keep: np.ndarray,
+                       rows: LabelRows, paths: list[Path], why: str) -> None:
+    """A stored velocity that is NaN is only an error where it is used (``used``: (N, T))."""
+    bad = used & np.isnan(stored).any(axis=-1)
+    if bad.any():
+        a, t = (int(i) for i in np.argwhere(bad)[0])
+        r = np.flatnonzero(keep)[np.flatnonzero((actor == a) & (frame == t))[0]]
+        raise DataError(paths[rows.frame_index[r]], f"stored velocity of object {rows.ids[r]} is NaN and {why}; "
+                                                    "expected finite vx vy here", line=int(rows.line[r]))
+
+
 def _build_tracks(
     rows: LabelRows, agent_pose: np.ndarray, num_frames: int, cfg: LoaderConfig, paths: list[Path]
 ) -> tuple[ActorTracks, np.ndarray, int]:
@@ -449,7 +560,10 @@ def _build_tracks(
     if np.unique(self_frames).size != self_frames.size:
         r = np.flatnonzero(is_self)[np.flatnonzero(np.diff(np.sort(self_frames)) == 0)[0]]
         raise DataError(paths[rows.frame_index[r]], "two self rows (id -100) in one file; expected at most one")
-    self_size = np.median(rows.lwh[is_self], axis=0) if is_self.any() else np.array(DEFAULT_EGO_SIZE_M)
+    if is_self.any():
+        self_size = np.median(rows.lwh[is_self], axis=0)
+    else:  # a vehicle's missing self row: the official default box; the infrastructure rig has none
+        self_size = np.zeros(3) if cfg.agent in FIXED_RIG_AGENTS else np.array(DEFAULT_EGO_SIZE_M)
     untracked = rows.ids == UNTRACKED_ID
     keep = ~(is_self | untracked)
     bad_ids = keep & (rows.ids < 0)
@@ -496,13 +610,18 @@ def _build_tracks(
     categories = [str(c) for c in rows.category[keep][first_row]]
     is_static = ids >= STATIC_ID_MIN
 
+    moving = present & ~is_static[:, None]
     if cfg.velocity_source == "stored":
         velocity = np.where(present[..., None], stored, np.nan)
+        _refuse_nan_in_use(moving, stored, actor, f, keep, rows, paths,
+                           "loader.velocity_source=stored uses it (the default velocity_source=recomputed does not)")
     else:
         velocity, defined = finite_difference_velocity(np.nan_to_num(xyz[..., :2]), present)
         # An isolated sample has no neighbour to difference with: fall back to the stored value.
         lone = present & ~defined
-        velocity = np.where(lone[..., None], np.nan_to_num(stored), velocity)
+        _refuse_nan_in_use(lone & moving, stored, actor, f, keep, rows, paths,
+                           "this actor's sample has no neighbouring frame, so its velocity falls back to the stored one")
+        velocity = np.where(lone[..., None], stored, velocity)
         velocity = np.where(present[..., None], velocity, np.nan)
     velocity = np.where(is_static[:, None, None] & present[..., None], 0.0, velocity)
     tracks = ActorTracks(
@@ -521,8 +640,34 @@ def _build_tracks(
     return tracks, self_size, int(untracked.sum())
 
 
+def _check_last_frame(ref: ScenarioRef, meta: ScenarioMeta, frames: np.ndarray, agent: str, strict: bool) -> list[str]:
+    """Compare the recording's frames with meta token 9 (N simulated frames, N - 10 saved).
+
+    An accident recording stops at the impact, so its last file is the collision frame: a lost
+    final frame would silently move it one frame earlier. Returns notes for the scan report.
+
+    Raises:
+        DataError: an accident recording whose last frame is not N - 10 (when ``strict``).
+    """
+    saved = meta.simulated_frames - SAVED_FRAMES_OFFSET
+    first, last = int(frames[0]), int(frames[-1])
+    if last == saved:
+        return [] if first == 1 else [f"{agent}: frames start at {first:03d}, not 001"]
+    what = (f"{agent} label files end at frame {last:03d} but meta token 9 says N={meta.simulated_frames} simulated "
+            f"frames, i.e. {saved} saved frames (N - {SAVED_FRAMES_OFFSET})")
+    if ref.is_accident and strict:
+        folder = ref.agent_dir(agent) / "label" / ref.name
+        cause = "the final frame(s) are missing" if last < saved else "there are more frames than the meta file says"
+        raise DataError(folder, f"{what}: {cause}, so the collision frame (the last saved one) is unknown; expected "
+                                f"frames 001..{saved:03d} (loader.check_last_frame=false trusts the files' last frame)")
+    return [what]
+
+
 def load_scenario(ref: ScenarioRef, cfg: LoaderConfig | None = None) -> Scenario:
     """Load one scenario as seen by ``cfg.agent``: meta, tracks, calibration, image paths.
+
+    Stored velocities that are NaN stay NaN (``stored_velocity``) and are counted; they are an
+    error only where used: ``velocity_source=stored``, or an isolated sample's fallback.
 
     Raises:
         DataError: any bad input, naming the file (and line) and what was expected.
@@ -533,6 +678,7 @@ def load_scenario(ref: ScenarioRef, cfg: LoaderConfig | None = None) -> Scenario
         raise DataError(ref.meta_path, f"meta line 1 says {'accident' if meta.is_accident else 'no collision'} "
                                        f"but the scenario lies under {ref.scenario_type}", line=1)
     frames, label_paths = list_label_frames(ref, cfg.agent, cfg.min_frames)
+    notes = _check_last_frame(ref, meta, frames, cfg.agent, cfg.check_last_frame)
     calib_dir = ref.agent_dir(cfg.agent) / "calib" / ref.name
     calibs = [load_calibration(calib_dir / f"{ref.name}_{int(fr):03d}.pkl", cfg.cameras) for fr in frames]
     ego_to_world = np.stack([c["ego_to_world"] for c in calibs])
@@ -551,6 +697,11 @@ def load_scenario(ref: ScenarioRef, cfg: LoaderConfig | None = None) -> Scenario
     ego_yaw = np.arctan2(np.sin(ego_yaw), np.cos(ego_yaw))
     stored_v = velocity_carla_to_right_handed(rows.header_velocity)
     if cfg.velocity_source == "stored":
+        nan_header = np.flatnonzero(np.isnan(stored_v).any(axis=1))
+        if nan_header.size:
+            raise DataError(label_paths[int(nan_header[0])], "the agent's stored velocity (header vx vy) is NaN and "
+                                                              "loader.velocity_source=stored uses it; expected finite "
+                                                              "numbers (or velocity_source=recomputed)", line=1)
         ego_v = stored_v
     else:
         ego_v, _ = finite_difference_velocity(ego_xyz[:, :2], np.ones(num_frames, dtype=bool))
@@ -578,4 +729,7 @@ def load_scenario(ref: ScenarioRef, cfg: LoaderConfig | None = None) -> Scenario
         camera_paths=camera_paths,
         collision_frame=collision_frame,
         untracked_rows_dropped=dropped,
+        blank_label_lines=rows.blank_lines,
+        nan_velocity_lines=rows.nan_velocity_lines,
+        notes=notes,
     )

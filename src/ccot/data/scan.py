@@ -1,11 +1,14 @@
 """Scan a DeepAccident root: load every scenario, record each failure with its reason.
 
-A broken scenario is skipped only by being recorded here; the summary prints the count. This is
-what ``ccot scan`` runs and what ``ccot build`` uses to read its input.
+A broken scenario is skipped only by being recorded here; the summary prints the count, and what
+was read but is worth knowing (blank label lines ignored, stored velocities that are NaN, frame
+counts that disagree with the meta file). This is what ``ccot scan`` runs and what ``ccot build``
+uses to read its input.
 """
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -13,34 +16,79 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from ccot.config import ConfigError
 from ccot.data.deepaccident import LoaderConfig, discover_scenarios, load_scenario
 from ccot.data.errors import DataError
-from ccot.data.types import Scenario, ScenarioRef
+from ccot.data.types import FIXED_RIG_AGENTS, VEHICLE_AGENTS, Scenario, ScenarioRef
+
+LIST_LIMIT = 20  # per kind of finding, scenarios listed in the printed summary (the JSON report has all)
 
 
 @dataclass
 class ScanReport:
-    """What a scan found: the scenarios that loaded and the ones skipped, with reasons."""
+    """What a scan found: the scenarios that loaded and the ones skipped, with reasons.
+
+    Attributes:
+        blank_label_lines: scenario key -> blank label lines ignored there.
+        nan_velocity_lines: scenario key -> label lines whose stored vx or vy is NaN (kept as
+            missing; the default recomputed velocities never use them).
+        notes: (scenario key, note) for loaded scenarios, e.g. a frame count that disagrees with
+            the meta file in a normal recording.
+    """
 
     root: Path
     loaded: list[ScenarioRef] = field(default_factory=list)
     skipped: list[tuple[ScenarioRef, str]] = field(default_factory=list)
     frames: int = 0
     label_rows: int = 0
+    agents: list[str] = field(default_factory=list)  # viewing agents read, in order
+    untracked_rows: int = 0
+    blank_label_lines: dict[str, int] = field(default_factory=dict)
+    nan_velocity_lines: dict[str, int] = field(default_factory=dict)
+    notes: list[tuple[str, str]] = field(default_factory=list)
 
     @property
     def total(self) -> int:
         return len(self.loaded) + len(self.skipped)
 
+    def record(self, scenario: Scenario) -> None:
+        """Count a scenario that loaded."""
+        self.loaded.append(scenario.ref)
+        self.frames += scenario.num_frames
+        self.label_rows += int(scenario.actors.present.sum())
+        self.untracked_rows += scenario.untracked_rows_dropped
+        key = scenario.ref.key
+        if scenario.blank_label_lines:
+            self.blank_label_lines[key] = self.blank_label_lines.get(key, 0) + scenario.blank_label_lines
+        if scenario.nan_velocity_lines:
+            self.nan_velocity_lines[key] = self.nan_velocity_lines.get(key, 0) + scenario.nan_velocity_lines
+        self.notes += [(key, note) for note in scenario.notes]
+
     def summary(self) -> str:
         by_type = Counter(r.scenario_type for r in self.loaded)
         lines = [
-            f"DeepAccident scan of {self.root}",
+            f"DeepAccident scan of {self.root} (agent {', '.join(self.agents) or 'none'})",
             f"  scenarios found   {self.total}",
-            f"  loaded            {len(self.loaded)}  ({self.frames} frames)",
-            f"  skipped (broken)  {len(self.skipped)}",
+            f"  loaded            {len(self.loaded)}  ({self.frames} frames, {self.label_rows} object rows)",
         ]
         lines += [f"    {t:<28} {n}" for t, n in sorted(by_type.items())]
+        lines += [
+            f"  skipped (broken)  {len(self.skipped)}",
+            f"  untracked rows (id -1) dropped         {self.untracked_rows}",
+            f"  blank label lines ignored              {sum(self.blank_label_lines.values())}"
+            f"  (in {len(self.blank_label_lines)} scenarios)",
+            f"  stored velocities NaN (kept missing)   {sum(self.nan_velocity_lines.values())} lines"
+            f"  (in {len(self.nan_velocity_lines)} scenarios; the default velocity_source=recomputed does not use them)",
+        ]
+        for agent in (a for a in self.agents if a in FIXED_RIG_AGENTS):
+            lines.append(f"  note: {agent} is the fixed sensor rig at the junction: it has no ego motion, so "
+                         "`ccot build` cannot use it as an agent (it yields no driving windows)")
+        for head, items in (("BLANK LINES", [(k, f"{n} ignored") for k, n in sorted(self.blank_label_lines.items())]),
+                            ("NAN VELOCITY", [(k, f"{n} label lines") for k, n in sorted(self.nan_velocity_lines.items())]),
+                            ("NOTE", self.notes)):
+            lines += [f"  {head} {key}: {what}" for key, what in items[:LIST_LIMIT]]
+            if len(items) > LIST_LIMIT:
+                lines.append(f"  {head} ... {len(items) - LIST_LIMIT} more (the full list: ccot scan report=FILE.json)")
         for ref, reason in self.skipped:
             lines.append(f"  SKIPPED {ref.key}: {reason}")
         return "\n".join(lines)
@@ -48,25 +96,59 @@ class ScanReport:
     def to_dict(self) -> dict:
         return {
             "root": str(self.root),
+            "agents": list(self.agents),
             "found": self.total,
             "loaded": len(self.loaded),
             "skipped": [{"scenario": r.key, "reason": reason} for r, reason in self.skipped],
+            "untracked_rows": self.untracked_rows,
+            "blank_label_lines": dict(sorted(self.blank_label_lines.items())),
+            "nan_velocity_lines": dict(sorted(self.nan_velocity_lines.items())),
+            "notes": [{"scenario": k, "note": n} for k, n in self.notes],
         }
 
 
+def _reason(err: Exception, ref: ScenarioRef) -> str:
+    if isinstance(err, DataError):
+        return str(err)
+    if isinstance(err, UnicodeDecodeError):  # a text file read outside the loader's own checks
+        return f"{ref.type_dir}: a file of {ref.name} is not UTF-8 text ({err})"
+    return f"{getattr(err, 'filename', None) or ref.type_dir}: cannot be read ({type(err).__name__}: {err})"
+
+
 def iter_scenarios(
-    refs: list[ScenarioRef], cfg: LoaderConfig, report: ScanReport, progress: bool = True, desc: str = "load"
+    refs: list[ScenarioRef], cfg: LoaderConfig, report: ScanReport, progress: bool = True, desc: str = "load",
+    for_windows: bool = True,
 ) -> Iterator[Scenario]:
-    """Load each scenario in turn; a :class:`DataError` is recorded in ``report`` and skipped."""
+    """Load each scenario in turn; a bad one is recorded in ``report`` with its reason and skipped.
+
+    Bad input is a :class:`DataError` (file and line named), or, from files the loader could not
+    read at all, a ``UnicodeDecodeError`` or ``OSError``; nothing else is caught.
+
+    Args:
+        for_windows: the caller cuts driving windows from the scenarios (``ccot build``). The
+            infrastructure rig has no ego motion, so it is refused here, before any file is read.
+
+    Raises:
+        ConfigError: ``for_windows`` and ``cfg.agent`` is a fixed rig.
+    """
+    if for_windows and cfg.agent in FIXED_RIG_AGENTS:
+        raise ConfigError(f"agent {cfg.agent!r} is the fixed sensor rig at the junction: it has no ego motion, so it "
+                          f"yields no driving windows; use vehicle agents ({', '.join(VEHICLE_AGENTS)}). "
+                          f"`ccot scan data_root=... loader.agent={cfg.agent}` reads its view")
+    if cfg.agent not in report.agents:
+        report.agents.append(cfg.agent)
+    return _iter_scenarios(refs, cfg, report, progress, desc)
+
+
+def _iter_scenarios(refs: list[ScenarioRef], cfg: LoaderConfig, report: ScanReport, progress: bool,
+                    desc: str) -> Iterator[Scenario]:
     for ref in tqdm(refs, desc=desc, unit="scenario", disable=not progress):
         try:
             scenario = load_scenario(ref, cfg)
-        except DataError as err:
-            report.skipped.append((ref, str(err)))
+        except (DataError, UnicodeDecodeError, OSError) as err:
+            report.skipped.append((ref, _reason(err, ref)))
             continue
-        report.loaded.append(ref)
-        report.frames += scenario.num_frames
-        report.label_rows += int(scenario.actors.present.sum())
+        report.record(scenario)
         yield scenario
 
 
@@ -74,7 +156,7 @@ def scan_dataset(root: Path | str, cfg: LoaderConfig | None = None, progress: bo
     """Load every scenario under ``root`` (tracks only, no image opened) and report."""
     cfg = cfg or LoaderConfig()
     report = ScanReport(Path(root))
-    for _ in iter_scenarios(discover_scenarios(root, cfg.agent), cfg, report, progress, desc="scan"):
+    for _ in iter_scenarios(discover_scenarios(root, cfg.agent), cfg, report, progress, desc="scan", for_windows=False):
         pass
     return report
 
@@ -82,8 +164,15 @@ def scan_dataset(root: Path | str, cfg: LoaderConfig | None = None, progress: bo
 def run(cfg) -> int:
     """Scan a DeepAccident root (real or simulated): load every scenario, list the broken ones.
 
-    Exit status 1 when any scenario failed to load, so scripts can gate on a clean dataset.
+    Prints what was skipped and why, and what was read but is worth knowing (blank label lines,
+    NaN stored velocities, frame counts against the meta file). Exit status 1 when any scenario
+    failed to load, so scripts can gate on a clean dataset.
     """
     report = scan_dataset(cfg.data_root, LoaderConfig.from_cfg(cfg.loader), progress=cfg.progress)
     print(report.summary())
+    if cfg.get("report"):
+        path = Path(cfg.report)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(report.to_dict(), indent=1) + "\n", encoding="utf-8")
+        print(f"full report written to {path}")
     return 1 if report.skipped else 0

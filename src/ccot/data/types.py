@@ -28,6 +28,9 @@ FRONT_CAMERAS = ("Camera_FrontLeft", "Camera_Front", "Camera_FrontRight")
 CLASSES = ("car", "van", "truck", "cyclist", "motorcycle", "pedestrian")
 VEHICLE_CLASSES = ("car", "van", "truck", "cyclist", "motorcycle")
 AGENTS = ("ego_vehicle", "other_vehicle", "ego_vehicle_behind", "other_vehicle_behind", "infrastructure")
+VEHICLE_AGENTS = AGENTS[:4]  # agents that drive: their label files have a self row and their pose moves
+FIXED_RIG_AGENTS = ("infrastructure",)  # a sensor rig fixed at the junction: no self row, no ego motion
+SAVED_FRAMES_OFFSET = 10  # meta token 9 is the simulated frame count N; N - 10 frames are saved
 WEATHERS = ("Clear", "Cloudy", "Wet", "WetCloudy", "SoftRain", "MidRain", "HardRain")
 TIMES_OF_DAY = ("Noon", "Sunset", "Night")
 DEFAULT_EGO_SIZE_M = (3.99, 1.85, 1.62)  # l, w, h when the self row (id -100) is missing
@@ -103,12 +106,15 @@ class ScenarioMeta:
 class EgoTrack:
     """The viewing agent's own track, one row per frame (right-handed world frame)."""
 
-    xyz: npt.NDArray[np.float64]  # (T, 3) [m] origin of ego_to_world (on the road surface)
+    xyz: npt.NDArray[np.float64]  # (T, 3) [m] origin of ego_to_world (vehicles: on the road surface;
+    #                                 the infrastructure rig: the sensor itself, about 3.6 m up)
     yaw: npt.NDArray[np.float64]  # (T,) [rad]
     velocity: npt.NDArray[np.float64]  # (T, 2) [m/s] world frame, per the configured source
     speed: npt.NDArray[np.float64]  # (T,) [m/s] norm of velocity
-    size: npt.NDArray[np.float64]  # (3,) [m] l, w, h from the self row (id -100), median over frames
-    stored_velocity: npt.NDArray[np.float64]  # (T, 2) [m/s] header line, CARLA axes converted (vy -> -vy)
+    size: npt.NDArray[np.float64]  # (3,) [m] l, w, h from the self row (id -100), median over frames;
+    #                                 zeros for the infrastructure rig (it has no box)
+    stored_velocity: npt.NDArray[np.float64]  # (T, 2) [m/s] header line, CARLA axes converted (vy -> -vy);
+    #                                            NaN where the file stores NaN
 
 
 @dataclass
@@ -123,7 +129,7 @@ class ActorTracks:
     xyz: npt.NDArray[np.float64]  # (N, T, 3) [m] box centre, world frame
     yaw: npt.NDArray[np.float64]  # (N, T) [rad] world frame
     velocity: npt.NDArray[np.float64]  # (N, T, 2) [m/s] world frame, per the configured source
-    stored_velocity: npt.NDArray[np.float64]  # (N, T, 2) [m/s] raw vx, vy with vy negated
+    stored_velocity: npt.NDArray[np.float64]  # (N, T, 2) [m/s] raw vx, vy with vy negated (NaN: absent or stored NaN)
     num_lidar_pts: npt.NDArray[np.int64]  # (N, T) 0 where absent
     visible: npt.NDArray[np.bool_]  # (N, T) camera visibility flag, False where absent
 
@@ -159,11 +165,18 @@ class Scenario:
     camera_paths: dict[str, list[Path]]  # camera -> (T,) image paths (not opened by the loader)
     collision_frame: int | None  # frame number of the impact (accident scenes), else None
     untracked_rows_dropped: int = 0  # label rows with id -1
-    notes: list[str] = field(default_factory=list)
+    blank_label_lines: int = 0  # blank lines in the label files, ignored (an extra trailing newline is one)
+    nan_velocity_lines: int = 0  # label lines (headers and object rows) whose stored vx or vy is NaN, kept as NaN
+    notes: list[str] = field(default_factory=list)  # anything read but worth reporting (e.g. a frame-count mismatch)
 
     @property
     def name(self) -> str:
         return self.ref.name
+
+    @property
+    def is_fixed_rig(self) -> bool:
+        """Whether the viewing agent is the infrastructure rig (no ego motion, so no driving windows)."""
+        return self.agent in FIXED_RIG_AGENTS
 
     @property
     def num_frames(self) -> int:
