@@ -13,7 +13,7 @@ eval_batch_size: 8
 max_new_tokens: 1024     # greedy decoding budget of the tiny model
 viz_limit: 6             # samples drawn per visualised run
 extra:
-  simulate: [progress=false]
+  simulate: [progress=false, "agents=[ego_vehicle]"]   # the agents build reads (build.agents); all five: drop it
   build: [progress=false]
   train: [train=tiny]
   eval: []

@@ -9,13 +9,18 @@ out_dir: outputs/sim        # DeepAccident root to write (flat layout <out_dir>/
 num_scenarios: 20           # scenario FOLDERS in total; accident/normal twins share a name, so pairs = ceil(N/2);
                             # an odd N leaves the last pair with its accident only
 seed: 0                     # pair i draws from numpy SeedSequence([seed, i])
-overwrite: false            # a non-empty out_dir is refused unless true (then only the simulator's folders are replaced)
+overwrite: false            # true/false only; a non-empty out_dir is refused unless true (then only the simulator's
+                            # folders are replaced)
 num_workers: 1              # processes writing pairs in parallel (output does not depend on it)
 progress: true              # tqdm bar over scenario folders
 
-agents: [ego_vehicle, other_vehicle]   # agent views written; also ego_vehicle_behind, other_vehicle_behind
+# Agent views written; all five by default, as the real dataset and the maintainers' converter have them.
+# infrastructure = a sensor pole fixed at a junction corner (no self row, lidar_to_ego identity, the pose and
+# height in ego_to_world). Ask for fewer to save time, e.g. agents=[ego_vehicle] (ego_vehicle is required).
+agents: [ego_vehicle, other_vehicle, ego_vehicle_behind, other_vehicle_behind, infrastructure]
 
-image:
+image:                      # 1600x900 = the real size: a drop-in root for the maintainers' pipeline (their camera
+                            # loader assumes 1600x900); the small default keeps exactly scaled intrinsics for ccot
   width: 320                # px; intrinsics scale with it (cx = W/2, cy = H/2, f = (W/2)/tan(HFOV/2)); real: 1600
   height: 180               # px; real: 900
   jpeg_quality: 85          # PIL JPEG quality
@@ -60,4 +65,5 @@ sensors:
   sensor_range_m: 100.0     # m, actors within this planar distance of an agent get a label row
   camera_visible_range_m: 60.0  # m, beyond this the visible flag is False
   lidar_height_m: 1.94      # m above the road (raised to roof + 0.3 m for tall vehicles)
+  infrastructure_height_m: 3.6  # m, the infrastructure pole's sensors above the road (in its ego_to_world)
   render_range_m: 150.0     # m, boxes drawn in the images

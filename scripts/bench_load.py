@@ -33,7 +33,7 @@ def main() -> None:
             root = Path(tmp) / "sim"
             t0 = time.perf_counter()
             simulate(compose("simulate", [f"out_dir={root}", f"num_scenarios={args.scenarios}", f"seed={args.seed}",
-                                          "progress=false", "num_workers=2"]))
+                                          "progress=false", "num_workers=2", "agents=[ego_vehicle]"]))
             print(f"simulated {args.scenarios} scenarios in {time.perf_counter() - t0:.1f} s")
         refs = discover_scenarios(root)
         cfg = LoaderConfig()

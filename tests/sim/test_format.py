@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import pickle
+import pickletools
 import re
 
 import numpy as np
+import pytest
 from PIL import Image
 
-from ccot.data.types import CAMERAS, CLASSES, STATIC_ID_MIN
+from ccot.data.types import AGENTS, CAMERAS, CLASSES, STATIC_ID_MIN
+from ccot.sim.rig import Rig
 
 NAME_RE = re.compile(r"^Town\d\d_type\d{3}_subtype\d{4}_scenario\d{5}$")
 TYPE_RE = re.compile(r"^type1_subtype[12]_(accident|normal)$")
@@ -70,7 +73,8 @@ def test_frame_files_contiguous(sim_root):
     for s in scenarios:
         T = len(s.frames)
         assert list(s.frames) == list(range(1, T + 1))
-        for agent in ("ego_vehicle", "other_vehicle"):
+        assert sorted(p.name for p in s.type_dir.iterdir()) == sorted([*AGENTS, "meta"])
+        for agent in AGENTS:
             for sub, ext in [("label", "txt"), ("calib", "pkl")] + [(c, "jpg") for c in CAMERAS]:
                 folder = s.type_dir / agent / sub / s.name
                 names = sorted(p.name for p in folder.iterdir())
@@ -91,11 +95,15 @@ def test_label_rows(sim_root):
                 rows = [line.split(" ") for line in lines[1:]]
                 assert all(line == line.strip() and "  " not in line for line in lines)
                 assert all(len(r) == 13 for r in rows)
-                assert rows[0][10] == "-100" and rows[0][0] == view.ego.category
-                assert [r[1:3] for r in rows[:1]] == [["0.0", "0.0"]]
-                assert float(rows[0][3]) == -view.ego.lidar_height + view.ego.size[2] / 2
-                assert rows[0][8:10] == head  # self row velocity = header velocity
-                assert sum(r[10] == "-100" for r in rows) == 1
+                if agent == "infrastructure":  # a fixed rig: no self row, no velocity of its own
+                    assert head == ["0.0", "0.0"] and all(r[10] != "-100" for r in rows)
+                    assert rows, "the junction rig sees the pair"
+                else:
+                    assert rows[0][10] == "-100" and rows[0][0] == view.ego.category
+                    assert [r[1:3] for r in rows[:1]] == [["0.0", "0.0"]]
+                    assert float(rows[0][3]) == -view.ego.lidar_height + view.ego.size[2] / 2
+                    assert rows[0][8:10] == head  # self row velocity = header velocity
+                    assert sum(r[10] == "-100" for r in rows) == 1
                 for r in rows:
                     assert r[0] in CLASSES and r[12] in ("True", "False")
                     assert all(FLOAT_RE.match(t) for t in r[1:10]), r
@@ -110,7 +118,12 @@ def test_label_rows(sim_root):
 def test_calibration_pickles(sim_root):
     _, scenarios = sim_root
     s = scenarios[0]
-    calib = pickle.loads((s.type_dir / "ego_vehicle" / "calib" / s.name / f"{s.name}_001.pkl").read_bytes())
+    blob = (s.type_dir / "ego_vehicle" / "calib" / s.name / f"{s.name}_001.pkl").read_bytes()
+    # Protocol 2 and numpy 1.x module paths, as the real files: every numpy (1.x and 2.x) loads them.
+    assert blob[:2] == b"\x80\x02"
+    assert {a for op, a, _ in pickletools.genops(blob) if "GLOBAL" in op.name} == {
+        "numpy.core.multiarray _reconstruct", "numpy ndarray", "numpy dtype", "_codecs encode"}
+    calib = pickle.loads(blob)
     assert type(calib) is dict
     expected = {"ego_to_world", "lidar_to_ego"} | {f"lidar_to_{c}" for c in CAMERAS} | {f"intrinsic_{c}" for c in CAMERAS}
     assert set(calib) == expected
@@ -133,6 +146,40 @@ def test_calibration_pickles(sim_root):
     np.testing.assert_allclose(e2w[:3, :3] @ e2w[:3, :3].T, np.eye(3), atol=1e-12)
 
 
+def test_infrastructure_rig_calibration(sim_root):
+    _, scenarios = sim_root
+    for s in scenarios[:2]:
+        folder = s.type_dir / "infrastructure" / "calib" / s.name
+        calibs = [pickle.loads(p.read_bytes()) for p in sorted(folder.iterdir())]
+        assert len(calibs) == len(s.frames)
+        for calib in calibs:
+            np.testing.assert_array_equal(calib["lidar_to_ego"], np.eye(4))  # the pose lives in ego_to_world
+            np.testing.assert_array_equal(calib["ego_to_world"], calibs[0]["ego_to_world"])  # fixed
+            assert set(calib) == {"ego_to_world", "lidar_to_ego"} | {f"{k}_{c}" for k in ("lidar_to", "intrinsic")
+                                                                       for c in CAMERAS}
+        e2w = calibs[0]["ego_to_world"]
+        assert e2w[2, 3] == 3.6  # the sensor height
+        # At a corner of the junction, facing its centre (the pair meets near the centre).
+        view = s.agents["infrastructure"]
+        np.testing.assert_allclose(view.ego.xyz[:, :2], [[e2w[0, 3], -e2w[1, 3]]] * len(s.frames))
+        assert view.ego.actor_id is None and not view.ego.size.any() and not view.ego.speed.any()
+
+
+@pytest.mark.parametrize("width, height", [(1600, 900), (320, 180), (64, 36)])
+def test_intrinsics_are_the_real_ones_scaled_exactly(width, height):
+    # 1600x900: the real values (f = 1142.518 at 70 deg, 560.2 for the 110 deg Back camera, principal
+    # point (800, 450)), which the maintainers' camera loader assumes; smaller sizes scale them exactly.
+    real, rig = Rig(1600, 900, 1.94), Rig(width, height, 1.94)
+    scale = width / 1600
+    assert height / 900 == scale
+    for cam in CAMERAS:
+        K = rig.intrinsic[cam]
+        np.testing.assert_allclose(K[:2], real.intrinsic[cam][:2] * scale, rtol=1e-15, atol=0)
+        np.testing.assert_array_equal(K[2], [1.0, 0.0, 0.0])
+    np.testing.assert_allclose(real.intrinsic["Camera_Front"][:2, :2], [[800.0, 1142.518], [450.0, 0.0]], atol=1e-3)
+    np.testing.assert_allclose(real.intrinsic["Camera_Back"][0, 1], 560.17, atol=0.01)
+
+
 def test_camera_yaws(sim_root):
     _, scenarios = sim_root
     s = scenarios[0]
@@ -148,9 +195,10 @@ def test_camera_yaws(sim_root):
 def test_images(sim_root):
     _, scenarios = sim_root
     s = scenarios[0]
-    for cam in CAMERAS:
-        with Image.open(s.type_dir / "other_vehicle" / cam / s.name / f"{s.name}_001.jpg") as im:
-            assert im.format == "JPEG" and im.mode == "RGB" and im.size == (64, 36)
+    for agent in ("other_vehicle", "infrastructure"):
+        for cam in CAMERAS:
+            with Image.open(s.type_dir / agent / cam / s.name / f"{s.name}_001.jpg") as im:
+                assert im.format == "JPEG" and im.mode == "RGB" and im.size == (64, 36)
 
 
 def test_split_files(sim_root):

@@ -80,3 +80,22 @@ def test_both_agents_see_the_same_world(loaded):
         k = other.actors.index_of(ego_id)
         p = other.actors.present[k]
         np.testing.assert_allclose(other.actors.xyz[k, p, :2], ego.ego.xyz[p, :2], atol=POS_TOL_M)
+
+
+def test_the_infrastructure_rig_sees_the_same_world_and_stands_still(loaded):
+    by_key = {}
+    for s, _, sc, _ in loaded:
+        by_key.setdefault(s.key, {})[sc.agent] = sc
+    for views in by_key.values():
+        rig, ego = views["infrastructure"], views["ego_vehicle"]
+        assert rig.is_fixed_rig and not ego.is_fixed_rig
+        assert rig.ego.speed.max() < 1e-9 and not rig.ego.size.any()
+        np.testing.assert_allclose(rig.ego.xyz, rig.ego.xyz[:1].repeat(rig.num_frames, 0))
+        np.testing.assert_allclose(rig.ego.xyz[:, 2], 3.6)
+        for role in ("ego", "other", "ego_behind", "other_behind"):
+            k = rig.actors.index_of(rig.meta.agent_ids[role])
+            assert k is not None, role
+        k = rig.actors.index_of(ego.meta.agent_ids["ego"])
+        p = rig.actors.present[k]
+        assert p[-10:].all()  # the pair is near the junction at the end
+        np.testing.assert_allclose(rig.actors.xyz[k, p, :2], ego.ego.xyz[p, :2], atol=POS_TOL_M)

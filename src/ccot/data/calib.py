@@ -1,15 +1,21 @@
-"""Calibration pickles, read with a restricted unpickler (they are untrusted input).
+"""Calibration pickles, read with a restricted unpickler (they are untrusted input), and written
+the way the real files are.
 
-Only the globals that a pickled ``dict`` of numpy arrays needs are admitted, for numpy 1.x and 2.x
-and pickle protocols 2 to 5; anything else (a class, a function, ``os.system``...) is refused with
-an error naming the file. After loading, the object is checked to hold only dicts, lists, numbers
-and non-object numpy arrays.
+Reading: only the globals that a pickled ``dict`` of numpy arrays needs are admitted, for numpy
+1.x and 2.x and pickle protocols 2 to 5; anything else (a class, a function, ``os.system``...) is
+refused with an error naming the file. After loading, the object is checked to hold only dicts,
+lists, numbers and non-object numpy arrays.
+
+Writing (:func:`dumps_calibration`): protocol 2 with numpy 1.x module paths
+(``numpy.core.multiarray._reconstruct``), byte for byte what numpy 1.x writes, so that every
+numpy (1.x, which the maintainers' converter needs, and 2.x) loads the files.
 """
 
 from __future__ import annotations
 
 import io
 import pickle
+import pickletools
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +37,29 @@ _ALLOWED_GLOBALS = frozenset(
     }
 )
 CAMERA_KEYS_PREFIX = ("lidar_to_Camera_", "intrinsic_Camera_")
+CALIB_PICKLE_PROTOCOL = 2  # the real files' protocol (mmcv's pickle handler writes protocol 2)
+_NUMPY2_CORE, _NUMPY1_CORE = "numpy._core", "numpy.core"  # numpy 2 renamed the module numpy 1 pickles name
+
+
+def dumps_calibration(calib: dict) -> bytes:
+    """Pickle a calibration dict as numpy 1.x writes it: protocol 2, ``numpy.core.*`` globals.
+
+    numpy 2 pickles name ``numpy._core.multiarray._reconstruct``, which no numpy before 1.26 can
+    import; numpy 2 still reads the 1.x name. The pickle is written by the standard pickler and
+    only the module of each ``GLOBAL`` opcode is rewritten (protocol 2 has no frames, and memo
+    indices do not depend on byte offsets, so nothing else moves).
+    """
+    blob = pickle.dumps(calib, protocol=CALIB_PICKLE_PROTOCOL)
+    out = bytearray()
+    last = 0
+    for op, arg, pos in pickletools.genops(blob):
+        if op.name == "GLOBAL" and arg.startswith(_NUMPY2_CORE + "."):
+            module, name = arg.split(" ", 1)
+            out += blob[last:pos]
+            out += b"c" + (_NUMPY1_CORE + module[len(_NUMPY2_CORE):]).encode() + b"\n" + name.encode() + b"\n"
+            last = pos + 1 + len(module) + 1 + len(name) + 1
+    out += blob[last:]
+    return bytes(out)
 
 
 class _RestrictedUnpickler(pickle.Unpickler):

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Annotated, Any, Literal
 
-from ccot.data.types import AGENTS, TIMES_OF_DAY, WEATHERS
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictBool, StrictInt, StrictStr
+
+from ccot.data.types import AGENTS, TIMES_OF_DAY, VEHICLE_AGENTS, WEATHERS
 
 TRAJECTORY_CLASSES = (
     "four_way_straight_straight",  # both straight, the other from the side (straight crossing paths)
@@ -16,7 +18,6 @@ TRAJECTORY_CLASSES = (
     "three_way_both_turn",  # T junction: both turn
 )
 RUNNER_KEYS = ("out_dir", "overwrite", "num_workers", "progress")  # read by ccot.sim.cli, not the simulation
-VEHICLE_AGENTS = ("ego_vehicle", "other_vehicle", "ego_vehicle_behind", "other_vehicle_behind")
 
 
 @dataclass(frozen=True)
@@ -28,7 +29,7 @@ class SimConfig:
 
     num_scenarios: int = 20  # scenario folders in total (accident + normal twins); pairs = ceil(N / 2)
     seed: int = 0
-    agents: tuple[str, ...] = ("ego_vehicle", "other_vehicle")
+    agents: tuple[str, ...] = AGENTS  # all five, as the real dataset; tests and the demo ask for fewer
     image_width: int = 320
     image_height: int = 180
     jpeg_quality: int = 85
@@ -54,6 +55,7 @@ class SimConfig:
     sensor_range_m: float = 100.0
     camera_visible_range_m: float = 60.0
     lidar_height_m: float = 1.94
+    infrastructure_height_m: float = 3.6  # the pole's sensors (real rigs: about 3.4-3.8 m, format reference s. 3)
     render_range_m: float = 150.0
     clearance_m: float = 0.5
     split_ratios: tuple[float, float, float] = (0.70, 0.15, 0.15)
@@ -62,10 +64,9 @@ class SimConfig:
     def __post_init__(self) -> None:
         if self.num_scenarios < 1:
             raise ValueError(f"num_scenarios={self.num_scenarios}; expected at least 1 scenario folder")
-        bad = [a for a in self.agents if a not in VEHICLE_AGENTS]
-        if bad or not self.agents:
-            raise ValueError(f"agents={list(self.agents)}: the simulator writes vehicle agents only, "
-                             f"a non-empty subset of {VEHICLE_AGENTS} (not {bad or 'nothing'}; infrastructure is not simulated)")
+        bad = [a for a in self.agents if a not in AGENTS]
+        if bad or not self.agents or len(set(self.agents)) != len(self.agents):
+            raise ValueError(f"agents={list(self.agents)}: expected a non-empty subset of {AGENTS}, each once")
         if "ego_vehicle" not in self.agents:
             raise ValueError(f"agents={list(self.agents)} must include ego_vehicle (the loader's default agent)")
         if self.image_width < 16 or self.image_height < 16:
@@ -101,38 +102,143 @@ class SimConfig:
 
     @classmethod
     def from_cfg(cls, cfg: Any) -> SimConfig:
-        """Build from a Hydra/OmegaConf node or a dict; nested ``image``/``frames``/... groups are flattened."""
-        from ccot.config import to_container
+        """Build from the Hydra/OmegaConf node of ``configs/simulate.yaml`` (or a dict of it).
 
-        raw = to_container(cfg) if not isinstance(cfg, dict) else dict(cfg)
-        flat: dict[str, Any] = {}
-        groups = {
-            "image": {"width": "image_width", "height": "image_height", "jpeg_quality": "jpeg_quality"},
-            "frames": {"accident_min": "accident_frames_min", "accident_max": "accident_frames_max",
-                       "normal_min": "normal_frames_min", "normal_max": "normal_frames_max"},
-        }
-        names = {f.name for f in fields(cls)}
-        for key, value in raw.items():
-            if key in groups and isinstance(value, dict):
-                for sub, v in value.items():
-                    if sub not in groups[key]:
-                        raise ValueError(f"unknown simulate config key {key}.{sub}; expected one of {sorted(groups[key])}")
-                    flat[groups[key][sub]] = v
-            elif key in ("world", "traffic", "sensors", "scenario") and isinstance(value, dict):
-                for sub, v in value.items():
-                    if sub not in names:
-                        raise ValueError(f"unknown simulate config key {key}.{sub}")
-                    flat[sub] = v
-            elif key in names:
-                flat[key] = value
-            elif key not in RUNNER_KEYS:
-                raise ValueError(f"unknown simulate config key {key!r}; expected one of {sorted(names | set(RUNNER_KEYS))}")
-        for key in ("agents", "towns", "weathers", "times_of_day", "split_ratios"):
-            if key in flat:
-                flat[key] = tuple(flat[key])
-        if "trajectory_classes" in flat:
-            flat["trajectory_classes"] = {str(k): float(v) for k, v in dict(flat["trajectory_classes"]).items()}
-        return cls(**flat)
+        Raises:
+            ccot.config.ConfigError: a wrong-typed, out-of-range or unknown key, naming it and what
+                was expected (``num_scenarios=0``, ``overwrite=no``, ``image.width=wide``...).
+        """
+        return parse_simulate_config(cfg)[0]
 
 
-__all__ = ["AGENTS", "SimConfig", "TRAJECTORY_CLASSES", "VEHICLE_AGENTS"]
+@dataclass(frozen=True)
+class SimRunner:
+    """How ``ccot simulate`` runs, as opposed to what it simulates (the keys of ``RUNNER_KEYS``)."""
+
+    out_dir: str | None = None
+    overwrite: bool = False
+    num_workers: int = 1
+    progress: bool = True
+
+
+def _number(value: Any) -> float:
+    """A real number: ints and floats, never a bool or a string."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"expected a number, got {type(value).__name__}")
+    return float(value)
+
+
+Number = Annotated[float, BeforeValidator(_number)]
+
+
+class _Node(BaseModel):
+    """A config group: unknown keys are errors; keys left out keep :class:`SimConfig`'s defaults."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class _Image(_Node):
+    width: StrictInt = Field(None, ge=16)  # type: ignore[assignment]
+    height: StrictInt = Field(None, ge=16)  # type: ignore[assignment]
+    jpeg_quality: StrictInt = Field(None, ge=1, le=95)  # type: ignore[assignment]
+
+
+class _Frames(_Node):
+    accident_min: StrictInt = Field(None, ge=2, le=999)  # type: ignore[assignment]
+    accident_max: StrictInt = Field(None, ge=2, le=999)  # type: ignore[assignment]
+    normal_min: StrictInt = Field(None, ge=2, le=999)  # type: ignore[assignment]
+    normal_max: StrictInt = Field(None, ge=2, le=999)  # type: ignore[assignment]
+
+
+class _Scenario(_Node):
+    trajectory_classes: dict[Literal[TRAJECTORY_CLASSES], Annotated[Number, Field(ge=0)]] = None  # type: ignore
+    subtype2_fraction: Annotated[Number, Field(ge=0, le=1)] = None  # type: ignore[assignment]
+    towns: list[Annotated[StrictStr, Field(pattern=r"^Town\w+$")]] = Field(None, min_length=1)  # type: ignore
+    weathers: list[Literal[WEATHERS]] = Field(None, min_length=1)  # type: ignore[valid-type]
+    times_of_day: list[Literal[TIMES_OF_DAY]] = Field(None, min_length=1)  # type: ignore[valid-type]
+    split_ratios: list[Annotated[Number, Field(ge=0)]] = Field(None, min_length=3, max_length=3)  # type: ignore
+    max_attempts: StrictInt = Field(None, ge=1)  # type: ignore[assignment]
+
+
+class _World(_Node):
+    lane_width_m: Annotated[Number, Field(gt=0)] = None  # type: ignore[assignment]
+    lanes_per_direction: StrictInt = Field(None, ge=1)  # type: ignore[assignment]
+    junction_half_size_m: Annotated[Number, Field(gt=0)] = None  # type: ignore[assignment]
+
+
+class _Traffic(_Node):
+    background_vehicles: StrictInt = Field(None, ge=0)  # type: ignore[assignment]
+    parked_props: StrictInt = Field(None, ge=0)  # type: ignore[assignment]
+    speed_min_mps: Annotated[Number, Field(gt=0)] = None  # type: ignore[assignment]
+    speed_max_mps: Annotated[Number, Field(gt=0)] = None  # type: ignore[assignment]
+    max_accel_mps2: Annotated[Number, Field(gt=0)] = None  # type: ignore[assignment]
+    comfort_accel_mps2: Annotated[Number, Field(gt=0)] = None  # type: ignore[assignment]
+    lateral_accel_mps2: Annotated[Number, Field(gt=0)] = None  # type: ignore[assignment]
+    clearance_m: Annotated[Number, Field(ge=0)] = None  # type: ignore[assignment]
+
+
+class _Sensors(_Node):
+    sensor_range_m: Annotated[Number, Field(gt=0)] = None  # type: ignore[assignment]
+    camera_visible_range_m: Annotated[Number, Field(gt=0)] = None  # type: ignore[assignment]
+    lidar_height_m: Annotated[Number, Field(gt=0)] = None  # type: ignore[assignment]
+    infrastructure_height_m: Annotated[Number, Field(gt=0)] = None  # type: ignore[assignment]
+    render_range_m: Annotated[Number, Field(gt=0)] = None  # type: ignore[assignment]
+
+
+class SimulateSettings(_Node):
+    """The whole ``simulate`` node (``configs/simulate.yaml``), checked before anything is written."""
+
+    out_dir: StrictStr | None = None
+    overwrite: StrictBool = None  # type: ignore[assignment]
+    num_workers: StrictInt = Field(None, ge=1)  # type: ignore[assignment]
+    progress: StrictBool = None  # type: ignore[assignment]
+    num_scenarios: StrictInt = Field(None, gt=0)  # type: ignore[assignment]
+    seed: StrictInt = Field(None, ge=0)  # type: ignore[assignment]
+    agents: list[Literal[AGENTS]] = Field(None, min_length=1)  # type: ignore[valid-type]
+    image: _Image = None  # type: ignore[assignment]
+    frames: _Frames = None  # type: ignore[assignment]
+    scenario: _Scenario = None  # type: ignore[assignment]
+    world: _World = None  # type: ignore[assignment]
+    traffic: _Traffic = None  # type: ignore[assignment]
+    sensors: _Sensors = None  # type: ignore[assignment]
+
+
+_RENAMED = {  # (group, key) -> SimConfig field, where the names differ
+    ("image", "width"): "image_width", ("image", "height"): "image_height",
+    ("frames", "accident_min"): "accident_frames_min", ("frames", "accident_max"): "accident_frames_max",
+    ("frames", "normal_min"): "normal_frames_min", ("frames", "normal_max"): "normal_frames_max",
+}
+
+
+def parse_simulate_config(cfg: Any) -> tuple[SimConfig, SimRunner]:
+    """Validate a ``simulate`` node (types and ranges with pydantic, then the cross-key rules of
+    :class:`SimConfig`) and split it into what is simulated and how the command runs.
+
+    Raises:
+        ccot.config.ConfigError: naming each bad key, what was expected and what was given.
+    """
+    from ccot.config import ConfigError, validate_config
+
+    settings = validate_config(cfg, SimulateSettings)
+    given = settings.model_dump(exclude_unset=True)
+    runner = SimRunner(**{k: given.pop(k) for k in RUNNER_KEYS if k in given})
+    flat: dict[str, Any] = {}
+    for key, value in given.items():
+        if isinstance(value, dict) and key != "trajectory_classes":
+            for sub, v in value.items():
+                flat[_RENAMED.get((key, sub), sub)] = v
+        else:
+            flat[key] = value
+    for key in ("agents", "towns", "weathers", "times_of_day", "split_ratios"):
+        if key in flat:
+            flat[key] = tuple(flat[key])
+    if "trajectory_classes" in flat:
+        flat["trajectory_classes"] = {str(k): float(v) for k, v in flat["trajectory_classes"].items()}
+    try:
+        return SimConfig(**flat), runner
+    except ValueError as err:
+        raise ConfigError(f"invalid config: {err}") from None
+
+
+__all__ = ["AGENTS", "SimConfig", "SimRunner", "SimulateSettings", "TRAJECTORY_CLASSES", "VEHICLE_AGENTS",
+           "parse_simulate_config"]

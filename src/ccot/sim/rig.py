@@ -19,6 +19,11 @@ BackLeft      -0.8   -0.6   -0.3  -110      70
 BackRight     -0.8    0.6   -0.3   110      70
 ============  =====  =====  =====  ====  ==========
 
+The infrastructure rig is a pole at a corner of the junction (format reference, section 3):
+``lidar_to_ego`` is the identity and its pose, including the sensor height, is ``ego_to_world``;
+its six cameras sit on the pole, 0.3 m out along their optical axes, with the vehicles' yaws and
+fields of view (``INFRASTRUCTURE_MOUNTS``).
+
 Intrinsics are stored in DeepAccident's permuted form ``K = [[cx, f, 0], [cy, 0, -f], [1, 0, 0]]``
 so that ``K @ p_cam`` gives ``u = cx + f*y/x``, ``v = cy - f*z/x``; ``f = (W/2) / tan(HFOV/2)``,
 ``cx = W/2``, ``cy = H/2``.
@@ -41,6 +46,11 @@ CAMERA_MOUNTS = {  # camera -> (x, y, z, yaw_deg, hfov_deg) in the LiDAR frame
     "Camera_BackRight": (-0.8, 0.6, -0.3, 110.0, 70.0),
 }
 NEAR_PLANE_M = 0.1  # geometry closer to a camera than this (depth) is clipped
+POLE_RADIUS_M = 0.3  # infrastructure cameras: this far out from the pole along their optical axes
+INFRASTRUCTURE_MOUNTS = {
+    cam: (POLE_RADIUS_M * math.cos(math.radians(yaw)), POLE_RADIUS_M * math.sin(math.radians(yaw)), -0.2, yaw, hfov)
+    for cam, (_, _, _, yaw, hfov) in CAMERA_MOUNTS.items()
+}
 
 
 def pose_matrix(x: float, y: float, z: float, yaw: float) -> np.ndarray:
@@ -79,16 +89,24 @@ def lidar_height(cfg_lidar_height: float, vehicle_height: float) -> float:
 
 
 class Rig:
-    """Static matrices of one agent: ``lidar_to_ego``, ``lidar_to_<cam>``, ``intrinsic_<cam>``."""
+    """Static matrices of one agent: ``lidar_to_ego``, ``lidar_to_<cam>``, ``intrinsic_<cam>``.
 
-    def __init__(self, width: int, height: int, lidar_z: float):
-        self.width, self.height, self.lidar_z = width, height, lidar_z
-        self.lidar_to_ego = pose_matrix(0.0, 0.0, lidar_z, 0.0)
+    Args:
+        width, height: image size [px]; the intrinsics scale with it exactly.
+        lidar_z: [m] height of the LiDAR above the road (where the renderer finds the ground).
+        fixed: the infrastructure rig: ``lidar_to_ego`` is the identity (the height lives in
+            ``ego_to_world``) and the cameras sit on the pole (``INFRASTRUCTURE_MOUNTS``).
+    """
+
+    def __init__(self, width: int, height: int, lidar_z: float, fixed: bool = False):
+        self.width, self.height, self.lidar_z, self.fixed = width, height, lidar_z, fixed
+        self.lidar_to_ego = np.eye(4) if fixed else pose_matrix(0.0, 0.0, lidar_z, 0.0)
         self.lidar_to_camera: dict[str, np.ndarray] = {}
         self.intrinsic: dict[str, np.ndarray] = {}
         self.camera_in_lidar: dict[str, np.ndarray] = {}
+        mounts = INFRASTRUCTURE_MOUNTS if fixed else CAMERA_MOUNTS
         for cam in CAMERAS:
-            x, y, z, yaw, hfov = CAMERA_MOUNTS[cam]
+            x, y, z, yaw, hfov = mounts[cam]
             cam_to_lidar = pose_matrix(x, y, z, math.radians(yaw))
             self.camera_in_lidar[cam] = cam_to_lidar
             self.lidar_to_camera[cam] = np.linalg.inv(cam_to_lidar)

@@ -47,17 +47,22 @@ class SimMeta:
 
 @dataclass
 class SimEgo:
-    """The viewing agent's own track (fields as :class:`ccot.data.types.EgoTrack`)."""
+    """The viewing agent's own track (fields as :class:`ccot.data.types.EgoTrack`).
 
-    actor_id: int
-    category: str
-    xyz: npt.NDArray[np.float64]  # (T, 3) [m] origin of ego_to_world (on the road, under the vehicle centre)
+    For the infrastructure rig: ``actor_id`` and ``category`` are None, ``xyz`` is the sensor on
+    its pole (``ego_to_world``'s origin, ``lidar_height`` above the road), velocities are zero and
+    ``size`` is zeros (no box).
+    """
+
+    actor_id: int | None
+    category: str | None
+    xyz: npt.NDArray[np.float64]  # (T, 3) [m] origin of ego_to_world (vehicles: on the road, under the centre)
     yaw: npt.NDArray[np.float64]  # (T,) [rad]
     velocity: npt.NDArray[np.float64]  # (T, 2) [m/s] true velocity
     speed: npt.NDArray[np.float64]  # (T,) [m/s]
     accel: npt.NDArray[np.float64]  # (T,) [m/s^2] longitudinal
     size: npt.NDArray[np.float64]  # (3,) [m] l, w, h of the self row (id -100)
-    lidar_height: float  # [m] lidar_to_ego translation z
+    lidar_height: float  # [m] LiDAR above the road (vehicles: lidar_to_ego z; the rig: ego_to_world z)
 
 
 @dataclass

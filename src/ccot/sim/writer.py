@@ -1,5 +1,11 @@
 """Write a planned pair in DeepAccident's on-disk format and return its ground truth.
 
+Five agents as in the real dataset: the four vehicles (their own pose moves, their label files
+start with a self row) and the infrastructure, a sensor pole fixed at a corner of the junction
+(no self row, header ``0.0 0.0``, ``lidar_to_ego`` the identity, the pose and sensor height in
+``ego_to_world``). Calibration pickles are written as numpy 1.x writes them
+(:func:`ccot.data.calib.dumps_calibration`).
+
 The only conversion between ccot's right-handed world and CARLA's left-handed one is
 :func:`ccot.geometry.carla_to_right_handed` (its own inverse) and
 :func:`ccot.geometry.velocity_carla_to_right_handed`; everything written is CARLA style.
@@ -7,16 +13,18 @@ The only conversion between ccot's right-handed world and CARLA's left-handed on
 
 from __future__ import annotations
 
-import pickle
+import math
 from pathlib import Path
 
 import numpy as np
 
-from ccot.data.types import CAMERAS
+from ccot.data.calib import dumps_calibration
+from ccot.data.types import AGENTS, CAMERAS, FIXED_RIG_AGENTS
 from ccot.geometry import carla_to_right_handed, velocity_carla_to_right_handed, wrap_angle
 from ccot.sim.config import SimConfig
 from ccot.sim.render import AgentRenderer, Look
 from ccot.sim.rig import NEAR_PLANE_M, Rig, lidar_height, pose_matrices
+from ccot.sim.road import Junction
 from ccot.sim.scenario import PairPlan, WorldTracks
 from ccot.sim.truth import SimActors, SimAgentView, SimEgo, SimMeta, SimulatedScenario
 
@@ -25,6 +33,15 @@ AGENT_ROLES = {"ego_vehicle": "ego", "other_vehicle": "other",
 SELF_ID = -100
 META_EXTRA_FRAMES = 10  # meta token 9 = saved frames + 10 (format reference section 5)
 LIDAR_PTS_PER_SR = 12000.0  # returns per steradian-ish unit of a box face (a 32-beam roof LiDAR, rough)
+POLE_OFFSET_M = 1.5  # the infrastructure pole stands this far beyond the junction square's corner, each way
+
+
+def infrastructure_pose(junction: Junction) -> tuple[float, float, float]:
+    """(x, y, heading) of the infrastructure pole, ccot's right-handed world: at the corner between
+    arms 0 and 1 of the junction's own frame, facing the centre (deterministic, no draw)."""
+    corner = junction.half_size + POLE_OFFSET_M
+    x, y, heading = junction.to_world(np.array(corner), np.array(corner), -0.75 * math.pi)
+    return float(x), float(y), float(wrap_angle(heading))
 
 
 def scenario_type(subtype: int, accident: bool) -> str:
@@ -84,21 +101,38 @@ def meta_text(meta: SimMeta) -> str:
 
 
 class _AgentFrames:
-    """One agent's per-frame quantities: poses, other actors in its LiDAR frame, flags."""
+    """One agent's per-frame quantities: poses, other actors in its LiDAR frame, flags.
 
-    def __init__(self, world: WorldTracks, agent_idx: int, rig: Rig, cfg: SimConfig):
+    Args:
+        world: every actor's ground truth.
+        rig: the agent's sensor rig.
+        cfg: simulator settings (ranges).
+        agent_idx: the vehicle's index in ``world``, or None for the infrastructure rig.
+        fixed_pose: (x, y, heading) of the infrastructure pole (right-handed world), when
+            ``agent_idx`` is None; its ``ego_to_world`` is at the sensor height.
+    """
+
+    def __init__(self, world: WorldTracks, rig: Rig, cfg: SimConfig, agent_idx: int | None,
+                 fixed_pose: tuple[float, float, float] | None = None):
         T = world.yaw.shape[1]
         self.T = T
-        a = agent_idx
-        self.agent_idx = a
-        origin_rh = world.xyz[a].copy()
-        origin_rh[:, 2] = 0.0  # ego_to_world origin: on the road under the vehicle centre
-        origin_lh, yaw_lh = carla_to_right_handed(origin_rh, world.yaw[a])
+        self.agent_idx = agent_idx
+        if agent_idx is None:
+            x, y, heading = fixed_pose  # type: ignore[misc]
+            origin_rh = np.tile([x, y, rig.lidar_z], (T, 1))
+            yaw_rh = np.full(T, heading)
+            self.agent_velocity_lh = np.zeros((T, 2))
+        else:
+            origin_rh = world.xyz[agent_idx].copy()
+            origin_rh[:, 2] = 0.0  # ego_to_world origin: on the road under the vehicle centre
+            yaw_rh = world.yaw[agent_idx]
+            self.agent_velocity_lh = velocity_carla_to_right_handed(world.velocity[agent_idx])
+        self.origin_rh, self.yaw_rh = origin_rh, np.asarray(yaw_rh, dtype=np.float64)
+        origin_lh, yaw_lh = carla_to_right_handed(origin_rh, yaw_rh)
         self.ego_to_world = pose_matrices(origin_lh[:, 0], origin_lh[:, 1], origin_lh[:, 2], yaw_lh)
         self.lidar_to_world = self.ego_to_world @ rig.lidar_to_ego
         self.world_to_lidar = np.linalg.inv(self.lidar_to_world)
-        self.agent_velocity_lh = velocity_carla_to_right_handed(world.velocity[a])
-        others = np.array([i for i in range(len(world.ids)) if i != a], dtype=np.int64)
+        others = np.array([i for i in range(len(world.ids)) if i != agent_idx], dtype=np.int64)
         self.others = others
         centre_lh, oyaw_lh = carla_to_right_handed(world.xyz[others], world.yaw[others])  # (N, T, 3), (N, T)
         self.centre_lh, self.yaw_lh_world = centre_lh, oyaw_lh
@@ -128,12 +162,13 @@ class _AgentFrames:
 
 
 def _label_text(world: WorldTracks, af: _AgentFrames, rig: Rig, t: int) -> str:
-    a = af.agent_idx
-    length, width, h = world.sizes[a].tolist()
     vx, vy = af.agent_velocity_lh[t].tolist()
-    lines = [f"{_f(vx)} {_f(vy)}",
-             f"{world.categories[a]} 0.0 0.0 {_f(-rig.lidar_z + h / 2)} {_f(length)} {_f(width)} {_f(h)} 0.0 "
-             f"{_f(vx)} {_f(vy)} {SELF_ID} 0 False"]
+    lines = [f"{_f(vx)} {_f(vy)}"]
+    a = af.agent_idx
+    if a is not None:  # vehicles: the self row first; the infrastructure rig has no box
+        length, width, h = world.sizes[a].tolist()
+        lines.append(f"{world.categories[a]} 0.0 0.0 {_f(-rig.lidar_z + h / 2)} {_f(length)} {_f(width)} {_f(h)} 0.0 "
+                     f"{_f(vx)} {_f(vy)} {SELF_ID} 0 False")
     rows = np.flatnonzero(af.present[:, t])
     order = rows[np.argsort(world.ids[af.others[rows]], kind="stable")]
     for n in order.tolist():
@@ -149,11 +184,15 @@ def _label_text(world: WorldTracks, af: _AgentFrames, rig: Rig, t: int) -> str:
 
 def _view_truth(world: WorldTracks, af: _AgentFrames, rig: Rig, agent: str) -> SimAgentView:
     a = af.agent_idx
-    xyz = world.xyz[a].copy()
-    xyz[:, 2] = 0.0
-    ego = SimEgo(actor_id=int(world.ids[a]), category=world.categories[a], xyz=xyz, yaw=world.yaw[a].copy(),
-                 velocity=world.velocity[a].copy(), speed=world.speed[a].copy(), accel=world.accel[a].copy(),
-                 size=world.sizes[a].copy(), lidar_height=rig.lidar_z)
+    T = af.T
+    if a is None:  # the infrastructure pole: fixed, no box, ego_to_world at the sensor height
+        ego = SimEgo(actor_id=None, category=None, xyz=af.origin_rh.copy(), yaw=af.yaw_rh.copy(),
+                     velocity=np.zeros((T, 2)), speed=np.zeros(T), accel=np.zeros(T), size=np.zeros(3),
+                     lidar_height=rig.lidar_z)
+    else:
+        ego = SimEgo(actor_id=int(world.ids[a]), category=world.categories[a], xyz=af.origin_rh.copy(),
+                     yaw=world.yaw[a].copy(), velocity=world.velocity[a].copy(), speed=world.speed[a].copy(),
+                     accel=world.accel[a].copy(), size=world.sizes[a].copy(), lidar_height=rig.lidar_z)
     seen = np.flatnonzero(af.present.any(axis=1))
     seen = seen[np.argsort(world.ids[af.others[seen]], kind="stable")]
     idx = af.others[seen]
@@ -166,6 +205,16 @@ def _view_truth(world: WorldTracks, af: _AgentFrames, rig: Rig, agent: str) -> S
         num_lidar_pts=af.num_lidar_pts[seen].copy(), visible=af.visible[seen].copy(),
     )
     return SimAgentView(agent=agent, ego=ego, actors=actors)
+
+
+def agent_frames(world: WorldTracks, plan: PairPlan, agent: str, cfg: SimConfig) -> tuple[Rig, _AgentFrames]:
+    """The rig and per-frame quantities of one agent of one recording."""
+    if agent in FIXED_RIG_AGENTS:
+        rig = Rig(cfg.image_width, cfg.image_height, cfg.infrastructure_height_m, fixed=True)
+        return rig, _AgentFrames(world, rig, cfg, None, infrastructure_pose(plan.junction))
+    a = world.index(AGENT_ROLES[agent])
+    rig = Rig(cfg.image_width, cfg.image_height, lidar_height(cfg.lidar_height_m, float(world.sizes[a, 2])))
+    return rig, _AgentFrames(world, rig, cfg, a)
 
 
 def write_twin(plan: PairPlan, twin: str, root: Path, cfg: SimConfig, split: str) -> SimulatedScenario:
@@ -181,10 +230,9 @@ def write_twin(plan: PairPlan, twin: str, root: Path, cfg: SimConfig, split: str
     T = plan.num_frames[twin]
     look = Look(plan.weather, plan.time_of_day)
     views: dict[str, SimAgentView] = {}
-    for agent_no, agent in enumerate(cfg.agents):
-        a = world.index(AGENT_ROLES[agent])
-        rig = Rig(cfg.image_width, cfg.image_height, lidar_height(cfg.lidar_height_m, float(world.sizes[a, 2])))
-        af = _AgentFrames(world, a, rig, cfg)
+    for agent in cfg.agents:
+        agent_no = AGENTS.index(agent)  # the image noise stream of an agent does not depend on which others are written
+        rig, af = agent_frames(world, plan, agent, cfg)
         renderer = AgentRenderer(rig, plan.junction, look, cfg.jpeg_quality)
         agent_dir = type_dir / agent
         dirs = {k: agent_dir / k / name for k in ("label", "calib", *CAMERAS)}
@@ -195,7 +243,7 @@ def write_twin(plan: PairPlan, twin: str, root: Path, cfg: SimConfig, split: str
             stem = f"{name}_{t + 1:03d}"
             (dirs["label"] / f"{stem}.txt").write_bytes(_label_text(world, af, rig, t).encode())
             calib = rig.calib_dict(af.ego_to_world[t])
-            (dirs["calib"] / f"{stem}.pkl").write_bytes(pickle.dumps(calib, protocol=4))
+            (dirs["calib"] / f"{stem}.pkl").write_bytes(dumps_calibration(calib))
             near = np.hypot(af.xyz_lidar[:, t, 0], af.xyz_lidar[:, t, 1]) <= cfg.render_range_m
             boxes = np.concatenate([af.centre_lh[near, t], sizes[near], af.yaw_lh_world[near, t, None]], axis=1)
             rng = np.random.default_rng([cfg.seed, plan.index, int(accident), agent_no, t])
@@ -210,4 +258,5 @@ def write_twin(plan: PairPlan, twin: str, root: Path, cfg: SimConfig, split: str
     )
 
 
-__all__ = ["AGENT_ROLES", "build_meta", "meta_text", "scenario_type", "write_twin"]
+__all__ = ["AGENT_ROLES", "agent_frames", "build_meta", "infrastructure_pose", "meta_text", "scenario_type",
+           "write_twin"]

@@ -1,0 +1,17 @@
+"""A small simulated root with all five agents, shared by the data tests of one session."""
+
+from __future__ import annotations
+
+import pytest
+
+from ccot.sim import SimConfig, simulate
+
+
+@pytest.fixture(scope="session")
+def five_agent_root(tmp_path_factory):
+    """3 scenario folders (2 pairs: train and val), all five agents, 64x36 images (labels and calib are
+    what the tests read; images this small keep the session quick)."""
+    root = tmp_path_factory.mktemp("sim5") / "root"
+    scenarios = simulate(root, num_scenarios=3, seed=7, progress=False,
+                         cfg=SimConfig(image_width=64, image_height=36, jpeg_quality=80))
+    return root, scenarios
