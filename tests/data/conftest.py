@@ -9,9 +9,10 @@ from ccot.sim import SimConfig, simulate
 
 @pytest.fixture(scope="session")
 def five_agent_root(tmp_path_factory):
-    """3 scenario folders (2 pairs: train and val), all five agents, 64x36 images (labels and calib are
-    what the tests read; images this small keep the session quick)."""
+    """3 scenario folders (2 pairs: train and val), all five agents, 30-50 frames, 64x36 images (labels
+    and calib are what the tests read; short recordings and small images keep the session quick)."""
     root = tmp_path_factory.mktemp("sim5") / "root"
-    scenarios = simulate(root, num_scenarios=3, seed=7, progress=False,
-                         cfg=SimConfig(image_width=64, image_height=36, jpeg_quality=80))
+    cfg = SimConfig(image_width=64, image_height=36, jpeg_quality=80, accident_frames_min=30, accident_frames_max=50,
+                    normal_frames_min=30, normal_frames_max=50)
+    scenarios = simulate(root, num_scenarios=3, seed=7, progress=False, cfg=cfg)
     return root, scenarios

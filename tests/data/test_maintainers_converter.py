@@ -52,8 +52,9 @@ def test_converter_boxes_agree_with_ccot_on_every_box(five_agent_root, np_float_
     root, _ = five_agent_root
     stats = compare_with_loader(str(root), create_carla_infos(str(root)))
     assert stats["mismatches"] == []
-    assert stats["boxes"] > 500 and stats["self_boxes"] > 100
     assert set(stats["agents"]) == set(VEHICLE_NAMES)
+    assert stats["self_boxes"] == 4 * stats["agents"]["ego_vehicle"]  # one per vehicle info, none for the rig
+    assert stats["boxes"] > 10 * stats["infos"] / 2
     assert stats["max_pos_m"] < 1e-9 and stats["max_yaw_rad"] < 1e-12 and stats["max_size_m"] == 0.0
     assert stats["max_stored_velocity_mps"] == 0.0  # both read vx, -vy in CARLA world axes
     # ccot's default recomputes velocities from the 10 Hz positions: per component within a few cm/s

@@ -13,7 +13,8 @@ def _files(root: Path) -> dict[str, bytes]:
 
 
 def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path):
-    cfg = SimConfig(**SMALL, agents=("ego_vehicle", "infrastructure"))  # a vehicle and the fixed rig
+    cfg = SimConfig(**SMALL, agents=("ego_vehicle", "infrastructure"),  # a vehicle and the fixed rig,
+                    accident_frames_min=30, accident_frames_max=50, normal_frames_min=30, normal_frames_max=50)
     simulate(tmp_path / "a", num_scenarios=2, seed=3, cfg=cfg, progress=False)
     simulate(tmp_path / "b", num_scenarios=2, seed=3, cfg=cfg, progress=False, num_workers=2)
     simulate(tmp_path / "c", num_scenarios=2, seed=4, cfg=cfg, progress=False)
