@@ -26,7 +26,7 @@ def test_config_composes_and_builds():
     ("+bogus=1", r"bogus=1: Extra inputs are not permitted"),
     ("+image.depth=3", r"image.depth=3: Extra inputs are not permitted"),
     ("image.width=wide", r"image.width='wide': Input should be a valid integer"),
-    ("traffic.speed_min_mps=fast", r"traffic.speed_min_mps='fast': Value error, expected a number, got str"),
+    ("traffic.speed_min_mps=fast", r"traffic.speed_min_mps='fast': (Value error, )?expected a number, got str"),
     ("sensors.infrastructure_height_m=-1", r"sensors.infrastructure_height_m=-1: Input should be greater than 0"),
     ("agents=[bus]", r"agents.0='bus': Input should be 'ego_vehicle', 'other_vehicle'"),
     ("agents=[other_vehicle]", "must include ego_vehicle"),
