@@ -2,6 +2,7 @@
 # Turns DeepAccident scenarios (real or `ccot simulate` output) into DeepAccident-CCoT records.
 defaults:
   - loader: default
+  - source: deepaccident
   - labeller: rollout
   - _self_
 data_root: ???              # DeepAccident root (flat or train/val/test layout)

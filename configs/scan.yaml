@@ -3,6 +3,7 @@
 #   ccot scan data_root=outputs/sim loader.agent=infrastructure     # the fixed rig's view
 defaults:
   - loader: default
+  - source: deepaccident
   - _self_
 data_root: ???   # a DeepAccident root (flat or train/val/test layout), real or simulated
 report: null     # also write the full report (every skipped scenario, count and note) as JSON here

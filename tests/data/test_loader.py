@@ -330,6 +330,7 @@ def test_non_utf8_byte_in_a_meta_file(tmp_path):
 
 def test_scan_catches_an_undecodable_file_the_loader_did_not_check(tmp_path, monkeypatch):
     # Defence in depth: a UnicodeDecodeError from any reader is a skipped, counted scenario, not a crash.
+    import ccot.data.deepaccident as deepaccident
     import ccot.data.scan as scan
 
     write_scenario(tmp_path)
@@ -337,7 +338,7 @@ def test_scan_catches_an_undecodable_file_the_loader_did_not_check(tmp_path, mon
     def undecodable(ref, cfg):
         return b"\xff".decode("utf-8")
 
-    monkeypatch.setattr(scan, "load_scenario", undecodable)
+    monkeypatch.setattr(deepaccident, "load_scenario", undecodable)
     report = scan.scan_dataset(tmp_path, progress=False)
     (ref, reason), = report.skipped
     assert "is not UTF-8 text" in reason and ref.name == NAME

@@ -13,7 +13,7 @@ converted once by :func:`ccot.geometry.carla_to_right_handed`. Loading tracks op
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -733,3 +733,34 @@ def load_scenario(ref: ScenarioRef, cfg: LoaderConfig | None = None) -> Scenario
         nan_velocity_lines=rows.nan_velocity_lines,
         notes=notes,
     )
+
+
+class DeepAccidentSource:
+    """DeepAccident's on-disk format, real or simulated, as a :class:`ccot.data.source.DataSource`.
+
+    Args:
+        loader: the ``loader`` config (``configs/loader/default.yaml`` keys) or a :class:`LoaderConfig`.
+    """
+
+    name = "deepaccident"
+    load_errors = (DataError, UnicodeDecodeError, OSError)
+
+    def __init__(self, loader: LoaderConfig | dict | None = None):
+        self.cfg = loader if isinstance(loader, LoaderConfig) else LoaderConfig.from_cfg(loader or {})
+
+    @property
+    def agent(self) -> str:
+        return self.cfg.agent
+
+    @property
+    def moves(self) -> bool:
+        return self.cfg.agent not in FIXED_RIG_AGENTS
+
+    def for_agent(self, agent: str) -> DeepAccidentSource:
+        return DeepAccidentSource(replace(self.cfg, agent=agent))
+
+    def discover(self, root: Path | str) -> list[ScenarioRef]:
+        return discover_scenarios(root, self.cfg.agent)
+
+    def load(self, ref: ScenarioRef) -> Scenario:
+        return load_scenario(ref, self.cfg)

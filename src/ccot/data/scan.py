@@ -17,8 +17,9 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ccot.config import ConfigError
-from ccot.data.deepaccident import LoaderConfig, discover_scenarios, load_scenario
+from ccot.data.deepaccident import DeepAccidentSource, LoaderConfig
 from ccot.data.errors import DataError
+from ccot.data.source import DataSource, make_source
 from ccot.data.types import FIXED_RIG_AGENTS, VEHICLE_AGENTS, Scenario, ScenarioRef
 
 LIST_LIMIT = 20  # per kind of finding, scenarios listed in the printed summary (the JSON report has all)
@@ -115,48 +116,58 @@ def _reason(err: Exception, ref: ScenarioRef) -> str:
     return f"{getattr(err, 'filename', None) or ref.type_dir}: cannot be read ({type(err).__name__}: {err})"
 
 
+def _as_source(source: DataSource | LoaderConfig | None) -> DataSource:
+    if source is None:
+        return DeepAccidentSource()
+    return DeepAccidentSource(source) if isinstance(source, LoaderConfig) else source
+
+
 def iter_scenarios(
-    refs: list[ScenarioRef], cfg: LoaderConfig, report: ScanReport, progress: bool = True, desc: str = "load",
-    for_windows: bool = True,
+    refs: list[ScenarioRef], source: DataSource | LoaderConfig, report: ScanReport, progress: bool = True,
+    desc: str = "load", for_windows: bool = True,
 ) -> Iterator[Scenario]:
     """Load each scenario in turn; a bad one is recorded in ``report`` with its reason and skipped.
 
-    Bad input is a :class:`DataError` (file and line named), or, from files the loader could not
-    read at all, a ``UnicodeDecodeError`` or ``OSError``; nothing else is caught.
+    Bad input is one of the source's ``load_errors`` (for DeepAccident a :class:`DataError` naming
+    file and line, or a ``UnicodeDecodeError`` / ``OSError`` from files it could not read at all);
+    nothing else is caught.
 
     Args:
-        for_windows: the caller cuts driving windows from the scenarios (``ccot build``). The
-            infrastructure rig has no ego motion, so it is refused here, before any file is read.
+        source: the data source (:mod:`ccot.data.source`); a :class:`LoaderConfig` means DeepAccident.
+        for_windows: the caller cuts driving windows from the scenarios (``ccot build``). A fixed
+            sensor rig (DeepAccident's infrastructure) has no ego motion, so it is refused here,
+            before any file is read.
 
     Raises:
-        ConfigError: ``for_windows`` and ``cfg.agent`` is a fixed rig.
+        ConfigError: ``for_windows`` and the source's agent does not move.
     """
-    if for_windows and cfg.agent in FIXED_RIG_AGENTS:
-        raise ConfigError(f"agent {cfg.agent!r} is the fixed sensor rig at the junction: it has no ego motion, so it "
-                          f"yields no driving windows; use vehicle agents ({', '.join(VEHICLE_AGENTS)}). "
-                          f"`ccot scan data_root=... loader.agent={cfg.agent}` reads its view")
-    if cfg.agent not in report.agents:
-        report.agents.append(cfg.agent)
-    return _iter_scenarios(refs, cfg, report, progress, desc)
+    source = _as_source(source)
+    if for_windows and not source.moves:
+        raise ConfigError(f"agent {source.agent!r} is the fixed sensor rig at the junction: it has no ego motion, so "
+                          f"it yields no driving windows; use vehicle agents ({', '.join(VEHICLE_AGENTS)}). "
+                          f"`ccot scan data_root=... loader.agent={source.agent}` reads its view")
+    if source.agent not in report.agents:
+        report.agents.append(source.agent)
+    return _iter_scenarios(refs, source, report, progress, desc)
 
 
-def _iter_scenarios(refs: list[ScenarioRef], cfg: LoaderConfig, report: ScanReport, progress: bool,
+def _iter_scenarios(refs: list[ScenarioRef], source: DataSource, report: ScanReport, progress: bool,
                     desc: str) -> Iterator[Scenario]:
     for ref in tqdm(refs, desc=desc, unit="scenario", disable=not progress):
         try:
-            scenario = load_scenario(ref, cfg)
-        except (DataError, UnicodeDecodeError, OSError) as err:
+            scenario = source.load(ref)
+        except source.load_errors as err:
             report.skipped.append((ref, _reason(err, ref)))
             continue
         report.record(scenario)
         yield scenario
 
 
-def scan_dataset(root: Path | str, cfg: LoaderConfig | None = None, progress: bool = True) -> ScanReport:
+def scan_dataset(root: Path | str, source: DataSource | LoaderConfig | None = None, progress: bool = True) -> ScanReport:
     """Load every scenario under ``root`` (tracks only, no image opened) and report."""
-    cfg = cfg or LoaderConfig()
+    source = _as_source(source)
     report = ScanReport(Path(root))
-    for _ in iter_scenarios(discover_scenarios(root, cfg.agent), cfg, report, progress, desc="scan", for_windows=False):
+    for _ in iter_scenarios(source.discover(root), source, report, progress, desc="scan", for_windows=False):
         pass
     return report
 
@@ -168,7 +179,7 @@ def run(cfg) -> int:
     NaN stored velocities, frame counts against the meta file). Exit status 1 when any scenario
     failed to load, so scripts can gate on a clean dataset.
     """
-    report = scan_dataset(cfg.data_root, LoaderConfig.from_cfg(cfg.loader), progress=cfg.progress)
+    report = scan_dataset(cfg.data_root, make_source(cfg.source), progress=cfg.progress)
     print(report.summary())
     if cfg.get("report"):
         path = Path(cfg.report)

@@ -20,8 +20,8 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from ccot import __version__
 from ccot.config import ConfigError, config_hash, to_container, validate_config
-from ccot.data.deepaccident import LoaderConfig, discover_scenarios
 from ccot.data.scan import ScanReport, iter_scenarios
+from ccot.data.source import make_source
 from ccot.data.types import Scenario, ScenarioRef
 from ccot.jsonl import dumps_line
 from ccot.labels.inputs import WindowInput
@@ -255,6 +255,7 @@ class BuildConfig(BaseModel):
     overwrite: StrictBool = False
     progress: StrictBool = True
     batch_windows: int = Field(64, gt=0)  # windows labelled together (one vectorised pass per batch)
+    source: dict[str, Any]
     loader: dict[str, Any]
     labeller: dict[str, Any]
 
@@ -272,9 +273,10 @@ def build_dataset(cfg: DictConfig, progress: bool | None = None) -> dict[str, An
     show = bc.progress if progress is None else progress
     data_root = Path(bc.data_root).resolve()
     labeller = LabellerConfig.from_cfg(cfg.labeller)
-    loaders = [LoaderConfig.from_cfg({**to_container(cfg.loader), "agent": agent}) for agent in bc.agents]
+    source = make_source(cfg.source)
+    sources = [source.for_agent(agent) for agent in bc.agents]
     with stage_output(bc.out_dir, overwrite=bc.overwrite, stage="build") as tmp:
-        refs = discover_scenarios(data_root, agent=bc.agents[0])
+        refs = sources[0].discover(data_root)
         splits = assign_splits(refs, bc.split)
         scan = ScanReport(data_root)
         counts = BuildCounts()
@@ -291,9 +293,9 @@ def build_dataset(cfg: DictConfig, progress: bool | None = None) -> dict[str, An
             timing["windows"] += len(pending)
             pending.clear()
 
-        for loader in loaders:
+        for agent_source in sources:
             t_load = time.perf_counter()
-            for scenario in iter_scenarios(refs, loader, scan, progress=show, desc=f"build {loader.agent}"):
+            for scenario in iter_scenarios(refs, agent_source, scan, progress=show, desc=f"build {agent_source.agent}"):
                 timing["load_s"] += time.perf_counter() - t_load
                 indices, skipped = analysis_frames(scenario, labeller.window)
                 counts.skipped_windows.update(skipped)
