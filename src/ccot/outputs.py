@@ -23,7 +23,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 OWNERSHIP_FILE = ".ccot-outputs.json"
@@ -65,7 +65,7 @@ def _lock(out: Path, stage: str) -> Iterator[None]:
         os.close(fd)  # closing releases the lock
 
 
-def _check(out: Path, overwrite: bool) -> set[str]:
+def _check(out: Path, overwrite: bool, owns: Callable[[str], bool] | None) -> set[str]:
     """The entries a new run may replace; raises when the folder may not be written."""
     if out.exists() and not out.is_dir():
         raise OutputDirError(f"out_dir {out} exists and is not a folder")
@@ -75,17 +75,22 @@ def _check(out: Path, overwrite: bool) -> set[str]:
         raise OutputDirError(f"out_dir {out} is not empty; pass overwrite=true to replace what ccot wrote there, "
                              "or choose another out_dir")
     owned, _ = _owned(out)
+    if owns is not None and not (out / OWNERSHIP_FILE).is_file():  # written before ownership records existed
+        owned |= {p.name for p in out.iterdir() if owns(p.name)}
     return owned
 
 
 @contextlib.contextmanager
-def stage_output(out_dir: str | Path, *, overwrite: bool, stage: str) -> Iterator[Path]:
+def stage_output(out_dir: str | Path, *, overwrite: bool, stage: str,
+                 owns: Callable[[str], bool] | None = None) -> Iterator[Path]:
     """Write a stage's outputs into a temporary folder and publish them into ``out_dir`` at the end.
 
     Args:
         out_dir: the stage's output folder.
         overwrite: allow a non-empty ``out_dir`` (only ccot's own previous outputs are replaced).
         stage: the stage's name, recorded in ``.ccot-outputs.json`` and in the lock.
+        owns: for a folder without ``.ccot-outputs.json`` (written by an older ccot), which entry
+            names the stage recognises as its own.
 
     Yields:
         The temporary folder to write into (a sibling of ``out_dir``, removed afterwards). Nothing
@@ -99,7 +104,7 @@ def stage_output(out_dir: str | Path, *, overwrite: bool, stage: str) -> Iterato
         raise TypeError(f"overwrite must be a bool, got {overwrite!r}")
     out = Path(out_dir).expanduser()
     with _lock(out, stage):
-        replaceable = _check(out, overwrite)
+        replaceable = _check(out, overwrite, owns)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
         umask = os.umask(0)
         os.umask(umask)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -12,6 +11,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ccot import __version__
+from ccot.outputs import stage_output
 from ccot.sim.config import SimConfig
 from ccot.sim.scenario import plan_pair
 from ccot.sim.truth import SimulatedScenario
@@ -46,20 +46,6 @@ def assign_splits(num_pairs: int, seed: int, ratios: tuple[float, float, float] 
     labels = [s for s, c in zip(SPLITS, counts, strict=True) for _ in range(c)]
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_SPLIT_STREAM,)))
     return [labels[i] for i in rng.permutation(num_pairs)]
-
-
-def prepare_out_dir(out_dir: Path, overwrite: bool) -> None:
-    """Create ``out_dir``; refuse a non-empty one unless ``overwrite`` (then remove only what we write)."""
-    if out_dir.exists() and not out_dir.is_dir():
-        raise FileExistsError(f"out_dir={out_dir} exists and is not a folder")
-    if out_dir.is_dir() and any(out_dir.iterdir()):
-        if not overwrite:
-            raise FileExistsError(f"out_dir={out_dir} is not empty; pass overwrite=true to replace the simulated "
-                                  "scenario folders and split files there, or choose another out_dir")
-        for entry in sorted(out_dir.iterdir()):
-            if _OWN_ENTRY.match(entry.name):
-                shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
-    out_dir.mkdir(parents=True, exist_ok=True)
 
 
 def _simulate_pair(args: tuple[SimConfig, int, str, str]) -> list[SimulatedScenario]:
@@ -100,33 +86,35 @@ def simulate(out_dir: Path | str, num_scenarios: int | None = None, seed: int | 
         base = replace(base, **changes)
     cfg = base
     root = Path(out_dir)
-    prepare_out_dir(root, overwrite)
-    splits = assign_splits(cfg.num_pairs, cfg.seed, cfg.split_ratios)
-    jobs = [(cfg, i, splits[i], str(root)) for i in range(cfg.num_pairs)]
-    results: list[SimulatedScenario] = []
-    bar = tqdm(total=cfg.num_scenarios, desc="simulate", unit="scenario", disable=not progress)
-    if num_workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=num_workers) as pool:
-            for out in pool.map(_simulate_pair, jobs):
+    with stage_output(root, overwrite=overwrite, stage="simulate", owns=lambda name: bool(_OWN_ENTRY.match(name))) as tmp:
+        splits = assign_splits(cfg.num_pairs, cfg.seed, cfg.split_ratios)
+        jobs = [(cfg, i, splits[i], str(tmp)) for i in range(cfg.num_pairs)]
+        results: list[SimulatedScenario] = []
+        bar = tqdm(total=cfg.num_scenarios, desc="simulate", unit="scenario", disable=not progress)
+        if num_workers > 1 and len(jobs) > 1:
+            with ProcessPoolExecutor(max_workers=num_workers) as pool:
+                for out in pool.map(_simulate_pair, jobs):
+                    results += out
+                    bar.update(len(out))
+        else:
+            for job in jobs:
+                out = _simulate_pair(job)
                 results += out
                 bar.update(len(out))
-    else:
-        for job in jobs:
-            out = _simulate_pair(job)
-            results += out
-            bar.update(len(out))
-    bar.close()
-    write_split_files(root, results)
-    manifest = {
-        "generator": f"ccot.sim {__version__}",
-        "seed": cfg.seed,
-        "num_scenarios": cfg.num_scenarios,
-        "image": [cfg.image_width, cfg.image_height],
-        "agents": list(cfg.agents),
-        "scenarios": [{"type": s.scenario_type, "name": s.name, "split": s.split, "frames": int(s.frames[-1]),
-                       "trajectory_class": s.trajectory_class} for s in results],
-    }
-    (root / MANIFEST).write_bytes((json.dumps(manifest, indent=1) + "\n").encode())
+        bar.close()
+        write_split_files(tmp, results)
+        manifest = {
+            "generator": f"ccot.sim {__version__}",
+            "seed": cfg.seed,
+            "num_scenarios": cfg.num_scenarios,
+            "image": [cfg.image_width, cfg.image_height],
+            "agents": list(cfg.agents),
+            "scenarios": [{"type": s.scenario_type, "name": s.name, "split": s.split, "frames": int(s.frames[-1]),
+                           "trajectory_class": s.trajectory_class} for s in results],
+        }
+        (tmp / MANIFEST).write_bytes((json.dumps(manifest, indent=1) + "\n").encode())
+    for s in results:  # written aside, published into root
+        s.type_dir = root / s.scenario_type
     return results
 
 
