@@ -9,8 +9,8 @@ out_dir: outputs/sim        # DeepAccident root to write (flat layout <out_dir>/
 num_scenarios: 20           # scenario FOLDERS in total; accident/normal twins share a name, so pairs = ceil(N/2);
                             # an odd N leaves the last pair with its accident only
 seed: 0                     # pair i draws from numpy SeedSequence([seed, i])
-overwrite: false            # true/false only; a non-empty out_dir is refused unless true (then only the simulator's
-                            # folders are replaced)
+overwrite: false            # true/false only; a non-empty out_dir is refused unless true (then only what an
+                            # earlier ccot simulate wrote there is replaced)
 num_workers: 1              # processes writing pairs in parallel (output does not depend on it)
 progress: true              # tqdm bar over scenario folders
 
