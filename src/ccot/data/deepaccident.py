@@ -21,14 +21,13 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt
 
 from ccot.config import validate_config
+from ccot.constants import DEFAULT_EGO_SIZE_M, DT_S
 from ccot.data.calib import load_calibration
 from ccot.data.errors import DataError
 from ccot.data.types import (
     AGENTS,
     CAMERAS,
     CLASSES,
-    DEFAULT_EGO_SIZE_M,
-    DT_S,
     FIXED_RIG_AGENTS,
     SAVED_FRAMES_OFFSET,
     STATIC_ID_MIN,

@@ -13,9 +13,6 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-FRAME_RATE_HZ = 10.0
-DT_S = 1.0 / FRAME_RATE_HZ  # [s] between consecutive frames
-
 CAMERAS = (
     "Camera_Front",
     "Camera_FrontLeft",
@@ -33,7 +30,6 @@ FIXED_RIG_AGENTS = ("infrastructure",)  # a sensor rig fixed at the junction: no
 SAVED_FRAMES_OFFSET = 10  # meta token 9 is the simulated frame count N; N - 10 frames are saved
 WEATHERS = ("Clear", "Cloudy", "Wet", "WetCloudy", "SoftRain", "MidRain", "HardRain")
 TIMES_OF_DAY = ("Noon", "Sunset", "Night")
-DEFAULT_EGO_SIZE_M = (3.99, 1.85, 1.62)  # l, w, h when the self row (id -100) is missing
 STATIC_ID_MIN = 20000  # CARLA actor ids >= this are static scene props
 
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ccot.data.types import DT_S
+from ccot.constants import DT_S
 from ccot.geometry import boxes_overlap, to_local_frame, wrap_angle
 from ccot.sim.config import SimConfig
 from ccot.sim.motion import (
