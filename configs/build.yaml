@@ -1,4 +1,4 @@
-# ccot build data_root=DIR out_dir=OUT [labeller.tree.v_max_mps=20 split.mode=official ...]
+# ccot build data_root=DIR dataset=OUT [labeller.reactive=none split.mode=official ...]
 # Turns DeepAccident scenarios (real or `ccot simulate` output) into DeepAccident-CCoT records.
 defaults:
   - loader: default
@@ -6,7 +6,8 @@ defaults:
   - labeller: rollout
   - _self_
 data_root: ???              # DeepAccident root (flat or train/val/test layout)
-out_dir: ???                # where train.jsonl, val.jsonl, manifest.json go
+dataset: ???                # the dataset folder: where train.jsonl, val.jsonl, manifest.json go (train/eval read it as dataset=)
+out_dir: null               # deprecated name of dataset (kept for one release, with a warning)
 agents: [ego_vehicle]       # viewing agents; each gives its own windows (views of a scenario share a split)
 split:
   mode: random              # random (scene-level 80/20, stratified by accident/normal) | official (split files)

@@ -26,7 +26,7 @@ from ccot.labels.windows import analysis_frames
 
 
 def labelling_rate(scenarios, labeller: str, batch: int, repeats: int = 3) -> tuple[int, float]:
-    cfg = compose("build", ["data_root=x", "out_dir=y", f"labeller={labeller}"])
+    cfg = compose("build", ["data_root=x", "dataset=y", f"labeller={labeller}"])
     lab = LabellerConfig.from_cfg(cfg.labeller)
     jobs = [(sc, i) for sc in scenarios for i in analysis_frames(sc, lab.window)[0]]
     label_windows(jobs[:8], lab)  # warm-up (imports, first allocations)
@@ -45,13 +45,13 @@ def bench(size: int, tmp: Path, seed: int) -> None:
     root = tmp / f"sim{size}"
     simulate(compose("simulate", [f"out_dir={root}", f"num_scenarios={size}", f"seed={seed}", "progress=false",
                                   "num_workers=2", "agents=[ego_vehicle]"]))
-    cfg = compose("build", [f"data_root={root}", f"out_dir={tmp / f'out{size}'}", "progress=false"])
+    cfg = compose("build", [f"data_root={root}", f"dataset={tmp / f'out{size}'}", "progress=false"])
     t0 = time.perf_counter()
     manifest = build_dataset(cfg, progress=False)
     t_build = time.perf_counter() - t0
     # Peak memory in a second build: tracemalloc slows allocation, so it stays out of the timing.
     tracemalloc.start()
-    build_dataset(compose("build", [f"data_root={root}", f"out_dir={tmp / f'mem{size}'}", "progress=false"]),
+    build_dataset(compose("build", [f"data_root={root}", f"dataset={tmp / f'mem{size}'}", "progress=false"]),
                   progress=False)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()

@@ -29,7 +29,7 @@ from ccot.labels.windows import analysis_frames
 
 
 def labeller(name: str) -> LabellerConfig:
-    return LabellerConfig.from_cfg(compose("build", ["data_root=x", "out_dir=y", f"labeller={name}"]).labeller)
+    return LabellerConfig.from_cfg(compose("build", ["data_root=x", "dataset=y", f"labeller={name}"]).labeller)
 
 
 def window_stats(scenarios, lab: LabellerConfig) -> dict[str, float]:

@@ -57,5 +57,5 @@ def sim_build(tmp_path_factory):
     root, out = base / "sim", base / "dataset"
     simulate(root, num_scenarios=8, seed=21, cfg=SimConfig(image_width=64, image_height=36, agents=("ego_vehicle",)),
              progress=False)
-    manifest = build_dataset(compose("build", [f"data_root={root}", f"out_dir={out}", "progress=false"]))
+    manifest = build_dataset(compose("build", [f"data_root={root}", f"dataset={out}", "progress=false"]))
     return root, out, manifest

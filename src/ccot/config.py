@@ -104,3 +104,30 @@ def config_hash(cfg: DictConfig | dict[str, Any]) -> str:
     """Stable short hash of a resolved config (sorted-key JSON, sha256, 16 hex digits)."""
     blob = json.dumps(to_container(cfg), sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def apply_deprecated_aliases(cfg: DictConfig, aliases: dict[str, str], command: str) -> DictConfig:
+    """Move the values of renamed keys to their new names, warning once per key (kept for one release).
+
+    Args:
+        cfg: a composed config (modified in place and returned).
+        aliases: old dotted key -> new dotted key, e.g. ``{"out_dir": "dataset"}``.
+        command: the subcommand, for the message.
+
+    Raises:
+        ConfigError: both the old and the new key are set to different values.
+    """
+    import warnings
+
+    for old, new in aliases.items():
+        value = OmegaConf.select(cfg, old, default=None)
+        if value is None:
+            continue
+        current = OmegaConf.select(cfg, new, default=None, throw_on_missing=False)
+        if current is not None and not OmegaConf.is_missing(cfg, new) and current != value:
+            raise ConfigError(f"{command}: {old}={value!r} (deprecated) and {new}={current!r} disagree; set only {new}=")
+        warnings.warn(f"ccot {command}: {old}= is deprecated and will be removed after ccot 0.2; use {new}=",
+                      FutureWarning, stacklevel=2)
+        OmegaConf.update(cfg, new, value, force_add=True)
+        OmegaConf.update(cfg, old, None, force_add=True)
+    return cfg

@@ -40,7 +40,7 @@ def test_ccot_build_with_the_infrastructure_agent_fails_clearly(five_agent_root,
     root, _ = five_agent_root
     out = tmp_path / "built"
     with pytest.raises(ConfigError, match="no ego motion, so it yields no driving windows"):
-        main(["build", f"data_root={root}", f"out_dir={out}", "agents=[infrastructure]", "progress=false"])
+        main(["build", f"data_root={root}", f"dataset={out}", "agents=[infrastructure]", "progress=false"])
     assert not out.exists() or not any(out.iterdir())
 
 

@@ -72,7 +72,7 @@ def test_build_and_scan_read_a_new_source_through_the_interface(tmp_path):
     _write(root, "Town03_type001_subtype0001_scenario00099", 3)  # too short: skipped and counted
     assert isinstance(make_source({"_target_": TARGET}), DataSource)
     # What a configs/source/json_tracks.yaml holding `_target_: ...JsonTrackSource` would give.
-    cfg = compose("build", [f"data_root={root}", f"out_dir={tmp_path / 'out'}", "progress=false",
+    cfg = compose("build", [f"data_root={root}", f"dataset={tmp_path / 'out'}", "progress=false",
                             f"source._target_={TARGET}", "~source.loader"])
     manifest = build_dataset(cfg)
     assert manifest["scan"]["loaded"] == 4 and len(manifest["scan"]["skipped"]) == 1

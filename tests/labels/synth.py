@@ -75,5 +75,5 @@ def labeller_config(name: str = "rollout", *overrides: str):
     from ccot.config import compose
     from ccot.labels.labeller import LabellerConfig
 
-    cfg = compose("build", ["data_root=x", "out_dir=y", f"labeller={name}", *overrides])
+    cfg = compose("build", ["data_root=x", "dataset=y", f"labeller={name}", *overrides])
     return LabellerConfig.from_cfg(cfg.labeller)

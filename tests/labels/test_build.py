@@ -29,7 +29,7 @@ def root(tmp_path_factory) -> Path:
 
 
 def _cfg(root, out, *extra):
-    return compose("build", [f"data_root={root}", f"out_dir={out}", "progress=false", *extra])
+    return compose("build", [f"data_root={root}", f"dataset={out}", "progress=false", *extra])
 
 
 def test_build_writes_records_and_is_byte_identical(root, tmp_path):
@@ -170,3 +170,15 @@ def test_wrong_overrides_name_the_key_and_what_is_expected(root, tmp_path, overr
     with pytest.raises(ConfigError, match=match):
         build_dataset(_cfg(root, tmp_path / "out", override), progress=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_out_dir_is_a_deprecated_name_of_dataset(root, tmp_path):
+    from ccot.config import ConfigError
+
+    cfg = compose("build", [f"data_root={root}", f"out_dir={tmp_path / 'old'}", "progress=false"])
+    with pytest.warns(FutureWarning, match="out_dir= is deprecated .* use dataset="):
+        build_dataset(cfg)
+    assert (tmp_path / "old" / "train.jsonl").is_file()
+    both = compose("build", [f"data_root={root}", f"out_dir={tmp_path / 'a'}", f"dataset={tmp_path / 'b'}"])
+    with pytest.raises(ConfigError, match="disagree; set only dataset="):
+        build_dataset(both)

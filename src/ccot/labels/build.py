@@ -1,8 +1,9 @@
 """``ccot build``: DeepAccident (real or simulated) -> DeepAccident-CCoT JSONL records.
 
-Stage contract: a DeepAccident root -> ``OUT/train.jsonl``, ``OUT/val.jsonl`` (and
-``OUT/test.jsonl`` with the official split) and ``OUT/manifest.json``; the record format is in
-docs/records.md. The same config and data give byte-identical files.
+Stage contract: a DeepAccident root (``data_root=``) -> the dataset folder (``dataset=DIR``, the
+name every later stage reads it by) with ``train.jsonl``, ``val.jsonl`` (and ``test.jsonl`` with
+the official split) and ``manifest.json``; the record format is in docs/records.md. The same
+config and data give byte-identical files.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from ccot import __version__
-from ccot.config import ConfigError, config_hash, to_container, validate_config
+from ccot.config import ConfigError, apply_deprecated_aliases, config_hash, to_container, validate_config
 from ccot.data.scan import ScanReport, iter_scenarios
 from ccot.data.source import make_source
 from ccot.data.types import Scenario, ScenarioRef
@@ -249,7 +250,8 @@ class BuildConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     data_root: str
-    out_dir: str
+    dataset: str
+    out_dir: None = None  # deprecated alias of dataset (moved there before validation)
     agents: list[str] = Field(min_length=1)
     split: SplitConfig
     overwrite: StrictBool = False
@@ -267,15 +269,16 @@ def build_dataset(cfg: DictConfig, progress: bool | None = None) -> dict[str, An
         ConfigError: a config value has the wrong type or range (named).
         OutputDirError: out_dir is not empty without overwrite=true, or is being written by another run.
     """
-    if OmegaConf.is_missing(cfg, "data_root") or OmegaConf.is_missing(cfg, "out_dir"):
-        raise ConfigError("ccot build needs data_root=DIR (a DeepAccident root) and out_dir=DIR")
+    cfg = apply_deprecated_aliases(cfg, {"out_dir": "dataset"}, "build")
+    if OmegaConf.is_missing(cfg, "data_root") or OmegaConf.is_missing(cfg, "dataset"):
+        raise ConfigError("ccot build needs data_root=DIR (a DeepAccident root) and dataset=DIR (where the records go)")
     bc = validate_config(cfg, BuildConfig)
     show = bc.progress if progress is None else progress
     data_root = Path(bc.data_root).resolve()
     labeller = LabellerConfig.from_cfg(cfg.labeller)
     source = make_source(cfg.source)
     sources = [source.for_agent(agent) for agent in bc.agents]
-    with stage_output(bc.out_dir, overwrite=bc.overwrite, stage="build") as tmp:
+    with stage_output(bc.dataset, overwrite=bc.overwrite, stage="build") as tmp:
         refs = sources[0].discover(data_root)
         splits = assign_splits(refs, bc.split)
         scan = ScanReport(data_root)
@@ -314,7 +317,7 @@ def build_dataset(cfg: DictConfig, progress: bool | None = None) -> dict[str, An
                     fh.write(dumps_line(row))
         timing["write_s"] += time.perf_counter() - t0
         resolved = to_container(cfg)
-        for key in ("overwrite", "progress", "out_dir", "batch_windows"):  # where and how it ran, not what it built
+        for key in ("overwrite", "progress", "dataset", "out_dir", "batch_windows"):  # where and how it ran, not what it built
             resolved.pop(key, None)
         manifest = {
             "ccot_version": __version__,
@@ -332,14 +335,16 @@ def build_dataset(cfg: DictConfig, progress: bool | None = None) -> dict[str, An
 def run(cfg: DictConfig) -> int:
     """Build DeepAccident-CCoT: sliding windows, TTC risk, the 3x3 meta-action tree, five-stage JSON.
 
-    Writes OUT/train.jsonl, OUT/val.jsonl (and OUT/test.jsonl with split.mode=official) and
-    OUT/manifest.json, and prints the counts table.
+    ``ccot build data_root=DIR dataset=OUT``: writes OUT/train.jsonl, OUT/val.jsonl (and
+    OUT/test.jsonl with split.mode=official) and OUT/manifest.json, and prints the counts table.
+    ``out_dir=`` is the deprecated name of ``dataset=``.
     """
     manifest = build_dataset(cfg)
     timing = manifest.pop("_timing")
+    out = Path(cfg.dataset if cfg.get("dataset") not in (None, "???") else cfg.out_dir)
     print(counts_table(manifest["counts"], manifest["scan"]))
     wps = timing["windows"] / max(timing["label_s"], 1e-9)
     print(f"labelling {timing['windows']} windows took {timing['label_s']:.2f} s ({wps:.0f} windows/s, records "
           f"included); loading {timing['load_s']:.2f} s; writing {timing['write_s']:.2f} s")
-    print(f"wrote {Path(cfg.out_dir).resolve()}/{{{','.join(manifest['files'])}}}.jsonl and manifest.json")
+    print(f"wrote {out.resolve()}/{{{','.join(manifest['files'])}}}.jsonl and manifest.json")
     return 0
