@@ -173,3 +173,14 @@ def test_a_root_simulated_with_unrecorded_settings_is_refused(sim_root):
     c = ClosedLoopConfig.from_cfg(cl_config(f"data_root={root}", "+sim.traffic.speed_max_mps=9.0"))
     with pytest.raises(ValueError, match=r"\+sim.KEY=VALUE"):
         load_specs(root, c.scenarios, c.sim)
+
+
+def test_the_vllm_backend_without_vllm_says_what_to_install(tmp_path):
+    from ccot.closedloop.policies import make_policy
+    from ccot.eval.generate import vllm_available
+
+    if vllm_available():
+        pytest.skip("vLLM is installed here")
+    c = ClosedLoopConfig.from_cfg(cl_config("policy=model", "model.model_path=x", "model.backend=vllm"))
+    with pytest.raises(ImportError, match="pip install vllm"):
+        make_policy(c, tmp_path)
