@@ -11,11 +11,12 @@ from ccot.labels.prompt import answer_text
 
 
 def test_target_text_parses_fully(by_name):
-    p = parse_generation(answer_text(by_name["pos_follow"], "full"), "full")
+    p = parse_generation(answer_text(by_name["normal_expert"], "full"), "full")
     assert p.json_ok and p.schema_valid and not p.failures
     assert set(VARIANT_FIELDS["full"]) <= set(p.fields)
-    assert p.fields["scene.road_layout"] == "four way junction"  # normalised
-    assert p.fields["critical.position"] == "front"
+    target = by_name["normal_expert"]["target"]
+    assert p.fields["scene.road_layout"] == target["scene_description"]["road_layout"].replace("-", " ")  # normalised
+    assert p.fields["critical.position"] == target["critical_objects"][0]["position"]
 
 
 @pytest.mark.parametrize("wrap", [
@@ -25,7 +26,7 @@ def test_target_text_parses_fully(by_name):
     "{} trailing {{\"second\": 1}}",
 ])
 def test_json_found_in_fences_and_text(by_name, wrap):
-    text = answer_text(by_name["neg_cross"], "full")
+    text = answer_text(by_name["accident_leaf"], "full")
     obj, err = extract_json(wrap.replace("{}", text, 1))
     assert err is None and obj == json.loads(text)
 
@@ -39,7 +40,7 @@ def test_garbage_never_raises_and_fails_every_field(garbage):
 
 
 def test_partial_parse_keeps_fields_that_parse(by_name):
-    obj = json.loads(answer_text(by_name["pos_follow"], "full"))
+    obj = json.loads(answer_text(by_name["normal_expert"], "full"))
     obj["action_planning"]["trajectory"] = obj["action_planning"]["trajectory"][:5]  # broken
     obj["counterfactual_reasoning"][4]["outcome"] = "maybe"  # one bad leaf
     obj["scene_description"]["weather"] = 3  # not a string
@@ -52,7 +53,7 @@ def test_partial_parse_keeps_fields_that_parse(by_name):
 
 
 def test_lenient_values_synonyms_and_leaf_order(by_name):
-    obj = json.loads(answer_text(by_name["neg_cross"], "full"))
+    obj = json.loads(answer_text(by_name["accident_leaf"], "full"))
     obj["risk_estimation"]["level"] = "UNSAFE "
     obj["action_planning"]["meta_action"] = {"short": "Accelerate", "long": "maintain"}
     obj["critical_objects"][0]["position"] = "Front Right"
@@ -65,12 +66,12 @@ def test_lenient_values_synonyms_and_leaf_order(by_name):
     assert (p.fields["meta.short"], p.fields["meta.long"]) == ("acc", "main")
     assert p.fields["critical.position"] == "front-right"
     assert p.fields["critical.distance_m"] == pytest.approx(22.6)
-    truth = parse_generation(answer_text(by_name["neg_cross"], "full"), "full")
+    truth = parse_generation(answer_text(by_name["accident_leaf"], "full"), "full")
     assert all(p.fields[n] == truth.fields[n] for n in LEAF_NAMES)
 
 
 def test_variants_expect_their_own_fields(by_name):
-    rec = by_name["pos_follow"]
+    rec = by_name["normal_expert"]
     for variant in ("wo_cot", "wo_cf", "wo_meta"):
         p = parse_generation(answer_text(rec, variant), variant)
         assert p.schema_valid and not p.failures, variant
@@ -85,3 +86,13 @@ def test_nan_and_non_numeric_waypoints_fail_the_trajectory():
     assert "trajectory" in p.failures and p.fields["meta.long"] == "dec"
     p = parse_generation('{"action_planning": {"trajectory": [[1, 0], [2, "x"], [3, 0], [4, 0], [5, 0], [6, 0]]}}', "wo_cot")
     assert "trajectory" in p.failures and "meta.short" in p.failures
+
+
+def test_implausible_coordinates_are_rejected(by_name):
+    obj = json.loads(answer_text(by_name["normal_expert"], "full"))
+    obj["action_planning"]["trajectory"][0] = [1e308, 1e308]
+    p = parse_generation(json.dumps(obj), "full")
+    assert "trajectory" not in p.fields and p.trajectory_implausible and "implausible" in p.failures["trajectory"]
+    obj["action_planning"]["trajectory"][0] = [999.0, -999.0]  # inside the default 1000 m
+    assert "trajectory" in parse_generation(json.dumps(obj), "full").fields
+    assert "trajectory" not in parse_generation(json.dumps(obj), "full", max_abs_coordinate_m=500.0).fields

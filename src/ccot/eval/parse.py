@@ -13,8 +13,10 @@ import json
 import math
 import re
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
+import orjson
 from pydantic import ValidationError
 
 from ccot.labels.schema import ACTIONS, LEAF_ORDER, NUM_WAYPOINTS, POSITIONS, VARIANT_MODELS, check_variant
@@ -35,16 +37,25 @@ VARIANT_FIELDS: dict[str, tuple[str, ...]] = {
     "wo_meta": STAGE1 + STAGE2 + STAGE3 + LEAF_NAMES + (TRAJECTORY,),
 }
 
+# A waypoint farther than this from the ego at t is implausible (no vehicle covers a kilometre in
+# 3 s): the trajectory is rejected and counted, never scored with astronomical numbers.
+MAX_ABS_COORDINATE_M = 1000.0
+
 _FENCE = re.compile(r"```(?:json|JSON)?\s*(.*?)```", re.DOTALL)
 _WS = re.compile(r"[\s_\-]+")
+
+
+@lru_cache(maxsize=65536)
+def _norm_str(value: str) -> str | None:
+    out = _WS.sub(" ", value.strip().lower()).strip()
+    return out or None
 
 
 def norm_text(value: Any) -> str | None:
     """Lower case, ``_``/``-``/whitespace runs -> one space, stripped; None for non-strings/empty."""
     if not isinstance(value, str):
         return None
-    out = _WS.sub(" ", value.strip().lower()).strip()
-    return out or None
+    return _norm_str(value) if len(value) <= 200 else _WS.sub(" ", value.strip().lower()).strip() or None
 
 
 # Synonyms of the closed vocabularies (applied after norm_text). Free-text fields (weather,
@@ -54,13 +65,14 @@ ACTION_SYNONYMS = {
     "main": "main", "maintain": "main", "keep": "main", "keep speed": "main", "maintain speed": "main",
     "dec": "dec", "decelerate": "dec", "deceleration": "dec", "brake": "dec", "slow down": "dec",
 }
-RISK_SYNONYMS = {"safe": "Safe", "unsafe": "Unsafe", "not safe": "Unsafe", "dangerous": "Unsafe", "risky": "Unsafe"}
+RISK_SYNONYMS = {"safe": "Safe", "unsafe": "Unsafe", "not safe": "Unsafe", "dangerous": "Unsafe", "risky": "Unsafe",
+                 "Safe": "Safe", "Unsafe": "Unsafe"}
 POSITION_SYNONYMS = {norm_text(p): p for p in POSITIONS} | {
     "ahead": "front", "behind": "back", "rear": "back", "left front": "front-left",
     "right front": "front-right", "left rear": "back-left", "right rear": "back-right",
     "rear left": "back-left", "rear right": "back-right", "frontleft": "front-left",
     "frontright": "front-right", "backleft": "back-left", "backright": "back-right",
-}
+} | {p: p for p in POSITIONS}  # canonical values map to themselves (fast path of _lookup)
 
 
 @dataclass
@@ -83,6 +95,7 @@ class ParsedOutput:
     error: str | None = None
     critical_id: int | None = None
     leaf_min_ttc: dict[str, float | None] = field(default_factory=dict)
+    trajectory_implausible: bool = False  # a waypoint beyond MAX_ABS_COORDINATE_M (rejected, counted)
 
     def get(self, name: str) -> Any:
         return self.fields.get(name)
@@ -94,6 +107,7 @@ class ParsedOutput:
             "error": self.error,
             "fields": self.fields,
             "failures": self.failures,
+            "trajectory_implausible": self.trajectory_implausible,
         }
 
 
@@ -144,16 +158,23 @@ def extract_json(text: Any) -> tuple[dict[str, Any] | None, str | None]:
     stripped = text.strip()
     if not stripped:
         return None, "empty generation"
-    candidates = [stripped] + [m.group(1).strip() for m in _FENCE.finditer(stripped)]
-    candidates += list(_balanced_objects(stripped))
+    def candidates():  # lazily: the whole text decodes in the common case
+        yield stripped
+        for m in _FENCE.finditer(stripped):
+            yield m.group(1).strip()
+        yield from _balanced_objects(stripped)
+
     last_err = "no '{' in generation"
-    for cand in candidates:
+    for cand in candidates():
         try:
-            obj = json.loads(cand)
-        except (json.JSONDecodeError, ValueError, RecursionError) as exc:
-            if cand.startswith("{"):
-                last_err = f"invalid JSON: {exc}"
-            continue
+            obj = orjson.loads(cand)
+        except orjson.JSONDecodeError:
+            try:  # the standard library's message names line and column
+                obj = json.loads(cand)
+            except (json.JSONDecodeError, ValueError, RecursionError) as exc:
+                if cand.startswith("{"):
+                    last_err = f"invalid JSON: {exc}"
+                continue
         if isinstance(obj, dict):
             return obj, None
         last_err = f"JSON is a {type(obj).__name__}, not an object"
@@ -161,6 +182,8 @@ def extract_json(text: Any) -> tuple[dict[str, Any] | None, str | None]:
 
 
 def _to_float(value: Any) -> float | None:
+    if type(value) is float:  # the common case first
+        return value if math.isfinite(value) else None
     if isinstance(value, bool):
         return None
     if isinstance(value, (int, float)):
@@ -176,26 +199,34 @@ def _to_float(value: Any) -> float | None:
 
 
 def _lookup(mapping: dict[str, str], value: Any) -> str | None:
+    if type(value) is str:
+        hit = mapping.get(value)  # a canonical value maps to itself (see the synonym tables)
+        if hit is not None:
+            return hit
     key = norm_text(value)
     return None if key is None else mapping.get(key)
 
 
-def _parse_trajectory(value: Any) -> tuple[list[tuple[float, float]] | None, str | None]:
+def _parse_trajectory(value: Any, max_abs_m: float = MAX_ABS_COORDINATE_M
+                      ) -> tuple[list[tuple[float, float]] | None, str | None, bool]:
+    """``(points, error, implausible)``: 6 finite ``(x, y)`` within ``max_abs_m``, or the reason."""
     if not isinstance(value, list):
-        return None, f"trajectory is not a list ({type(value).__name__})"
+        return None, f"trajectory is not a list ({type(value).__name__})", False
     pts: list[tuple[float, float]] = []
     for k, p in enumerate(value):
         if isinstance(p, dict):
             p = [p.get("x"), p.get("y")]
         if not isinstance(p, (list, tuple)) or len(p) != 2:
-            return None, f"waypoint {k} is not an [x, y] pair: {p!r}"[:200]
+            return None, f"waypoint {k} is not an [x, y] pair: {p!r}"[:200], False
         x, y = _to_float(p[0]), _to_float(p[1])
         if x is None or y is None:
-            return None, f"waypoint {k} has a non-finite or non-numeric coordinate: {p!r}"[:200]
+            return None, f"waypoint {k} has a non-finite or non-numeric coordinate: {p!r}"[:200], False
+        if abs(x) > max_abs_m or abs(y) > max_abs_m:
+            return None, f"waypoint {k} is implausible ({p!r} lies beyond {max_abs_m:g} m)"[:200], True
         pts.append((x, y))
     if len(pts) != NUM_WAYPOINTS:
-        return None, f"trajectory has {len(pts)} waypoints, expected {NUM_WAYPOINTS}"
-    return pts, None
+        return None, f"trajectory has {len(pts)} waypoints, expected {NUM_WAYPOINTS}", False
+    return pts, None, False
 
 
 def _parse_leaves(value: Any, out: ParsedOutput) -> None:
@@ -229,8 +260,13 @@ def _parse_leaves(value: Any, out: ParsedOutput) -> None:
             out.leaf_min_ttc[name] = _to_float(found[name][1])
 
 
-def parse_generation(text: Any, variant: str = "full") -> ParsedOutput:
-    """Parse one generation of ``variant`` into fields; every failure is recorded, nothing raises."""
+def parse_generation(text: Any, variant: str = "full", max_abs_coordinate_m: float = MAX_ABS_COORDINATE_M) -> ParsedOutput:
+    """Parse one generation of ``variant`` into fields; every failure is recorded, nothing raises.
+
+    Args:
+        max_abs_coordinate_m: a waypoint with ``|x|`` or ``|y|`` beyond this is implausible: the
+            trajectory is rejected (``failures["trajectory"]``) and flagged ``trajectory_implausible``.
+    """
     check_variant(variant)
     out = ParsedOutput()
     expected = VARIANT_FIELDS[variant]
@@ -249,6 +285,22 @@ def parse_generation(text: Any, variant: str = "full") -> ParsedOutput:
         out.error = f"schema: {exc.error_count()} error(s), first at {loc or '<root>'}: {first.get('msg', '')}"[:300]
     except Exception as exc:  # noqa: BLE001 - parsing never raises
         out.error = f"schema: {type(exc).__name__}: {exc}"[:300]
+    _read_fields(obj, expected, out, max_abs_coordinate_m)
+    return out
+
+
+def parse_object(obj: dict[str, Any], variant: str = "full") -> ParsedOutput:
+    """The fields of an already decoded answer object (a record's target), without schema check.
+
+    The same readers and normalisation as :func:`parse_generation`, so truth and prediction are
+    compared on equal terms; the JSON round trip is skipped.
+    """
+    out = ParsedOutput(json_ok=True, schema_valid=True)
+    _read_fields(obj, VARIANT_FIELDS[check_variant(variant)], out, math.inf)
+    return out
+
+
+def _read_fields(obj: dict[str, Any], expected: tuple[str, ...], out: ParsedOutput, max_abs_m: float) -> None:
 
     def section(key: str) -> dict[str, Any] | None:
         sec = obj.get(key)
@@ -319,9 +371,9 @@ def parse_generation(text: Any, variant: str = "full") -> ParsedOutput:
     if traj_val is None and plan is None:
         out.failures[TRAJECTORY] = "action_planning missing"
     else:
-        traj, terr = _parse_trajectory(traj_val)
+        traj, terr, implausible = _parse_trajectory(traj_val, max_abs_m)
+        out.trajectory_implausible = implausible
         if traj is None:
             out.failures[TRAJECTORY] = terr or "trajectory unreadable"
         else:
             out.fields[TRAJECTORY] = traj
-    return out
