@@ -113,3 +113,27 @@ def test_distance_tolerance_max_of_2m_and_15_percent():
     assert M.distance_correct(34.5, 30.0)  # 15 % of 30 = 4.5 m
     assert not M.distance_correct(34.6, 30.0)
     assert not M.distance_correct(None, 30.0)
+
+
+def test_peer_box_placement_offset_and_no_heading():
+    # A diagonal trajectory: with heading=none the box stays axis-aligned; the 0.5 m offset moves it ahead.
+    diag = [[2.0 * k, 2.0 * k] for k in range(1, 7)]
+    boxes = M.ego_boxes(diag, (4.084, 1.85), heading="none", offset_m=0.5)
+    assert np.allclose(boxes[:, 2], 0.0) and np.allclose(boxes[:, 0], [2.0 * k + 0.5 for k in range(1, 7)])
+    boxes = M.ego_boxes(diag, (4.0, 2.0), offset_m=1.0)
+    assert np.allclose(boxes[0, :3], [2.0 + math.sqrt(0.5), 2.0 + math.sqrt(0.5), math.pi / 4])
+    # A car just ahead of the box's front at the first waypoint: hit only with the offset.
+    front = 2.0 + 4.084 / 2 + 2.0 + 0.3  # the car's centre: 0.3 m beyond the unshifted front plus its half length
+    car = _actor([[front, 0.0, 0.0]] + [[100.0, 100.0, 0.0]] * 5, (4.0, 2.0))
+    assert not M.collision_steps(STRAIGHT, [car], (4.084, 1.85))[0][0]
+    assert M.collision_steps(STRAIGHT, [car], (4.084, 1.85), heading="none", offset_m=0.5)[0][0]
+
+
+def test_batch_and_single_sample_functions_agree():
+    rng = np.random.default_rng(0)
+    wp = rng.normal(0, 5, (20, 6, 2))
+    h = M.headings_batch(wp)
+    for i in range(20):
+        assert np.allclose(h[i], M.waypoint_headings(wp[i]))
+    err = M.l2_errors_batch(wp, np.zeros_like(wp))
+    assert np.allclose(M.l2_horizon_batch(err, 2.0, "avg"), [M.l2_at_horizon(e, 2.0, "avg") for e in err])

@@ -1,23 +1,33 @@
 """Scoring: records + generation texts -> per-sample rows and a summary. No model needed.
 
-The public entry point is :func:`score_generations`. Every record is scored; a record without a
-generation, or with an unparseable one, counts as wrong in every metric (its fields are wrong,
-its trajectory falls back to ``metrics.unparsed_trajectory`` for L2 and counts as a collision
-when ``metrics.unparsed_collides``) and is also counted in the parse-failure rates.
-Metric definitions: docs/evaluation.md and ``configs/eval/metrics/default.yaml``.
+The public entry point is :func:`score_generations`. The metrics config is resolved and validated
+once per call (:func:`ccot.eval.protocol.resolve_metrics`). Every record is scored in isolation: a
+record that cannot be scored (a corrupted record) becomes a ``score_error`` row with its message,
+counted in the summary, and never stops the run. A record without a generation, or with an
+unparseable one, counts as wrong in every metric (its fields are wrong, its trajectory falls back
+to ``metrics.unparsed_trajectory`` for L2 and counts as a collision when ``metrics.unparsed_collides``;
+every safety score is 0) and is also counted in the parse-failure rates.
+
+The numeric work (L2, box collisions, the safety scores) runs once over all samples as arrays
+(samples x waypoints x actors); only reading the texts is per sample. Per-sample values are kept
+at full precision and the summary averages those (:mod:`ccot.eval.aggregate`).
+Metric definitions: docs/evaluation.md and ``configs/eval/metrics/*.yaml``.
 """
 
 from __future__ import annotations
 
-import copy
-import math
+import dataclasses
+import gc
 from collections.abc import Iterable, Mapping, Sequence
-from functools import cache
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ccot.constants import NUM_WAYPOINTS, WAYPOINT_TIMES_S
 from ccot.eval import metrics as M
+from ccot.eval.aggregate import conventions, summarize
 from ccot.eval.parse import (
     LEAF_NAMES,
     STAGE1,
@@ -29,8 +39,12 @@ from ccot.eval.parse import (
     ParsedOutput,
     norm_text,
     parse_generation,
+    parse_object,
 )
-from ccot.labels.schema import check_variant, target_to_json
+from ccot.eval.protocol import MetricsConfig, metric_config_hash, protocol_card, resolve_metrics
+from ccot.eval.safety import SafetyRecord, prepare_safety, safety_scores
+from ccot.idm import IDMParams
+from ccot.labels.rollout import FollowerRule
 
 SUBSETS = ("positive", "negative", "mixed")
 STAGES: dict[str, tuple[str, ...]] = {
@@ -42,70 +56,34 @@ STAGES: dict[str, tuple[str, ...]] = {
 }
 LANGUAGE_FIELDS = STAGE1 + STAGE2 + STAGE3 + LEAF_NAMES + STAGE5_META
 
-METRICS_CONFIG = "eval/metrics/default.yaml"
-
-
-@cache
-def _default_metrics() -> dict[str, Any]:
-    """``configs/eval/metrics/default.yaml``: the one place the metric defaults live."""
-    from omegaconf import OmegaConf
-
-    from ccot.config import config_dir
-
-    return OmegaConf.to_container(OmegaConf.load(config_dir() / METRICS_CONFIG), resolve=True)  # type: ignore[return-value]
-
-
-def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
-
 
 def metrics_config(cfg: Any = None) -> dict[str, Any]:
-    """The resolved metrics config: ``configs/eval/metrics/default.yaml`` overridden by ``cfg`` (a dict or DictConfig)."""
-    if cfg is None:
-        return copy.deepcopy(_default_metrics())
-    try:
-        from omegaconf import DictConfig, OmegaConf
+    """The resolved metrics config as a plain dict (``configs/eval/metrics/<preset>.yaml`` + ``cfg``).
 
-        if isinstance(cfg, DictConfig):
-            cfg = OmegaConf.to_container(cfg, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
-    out = _merge(_default_metrics(), dict(cfg))
-    check_variant(out["variant"])
-    for c in out["l2_conventions"]:
-        if c not in ("avg", "at"):
-            raise ValueError(f"metrics.l2_conventions: unknown convention {c!r}; use 'avg' and/or 'at'")
-    if out["l2_reference"] not in ("target", "expert"):
-        raise ValueError(f"metrics.l2_reference must be 'target' or 'expert', got {out['l2_reference']!r}")
-    if out["unparsed_trajectory"] not in ("stationary",):
-        raise ValueError(f"metrics.unparsed_trajectory must be 'stationary', got {out['unparsed_trajectory']!r}")
-    return out
+    Raises:
+        ccot.config.ConfigError: an unknown key or a wrong value (a ``ValueError``).
+    """
+    return resolve_metrics(cfg).model_dump(mode="json")
 
 
-def _fmt_h(h: float) -> str:
-    return f"{h:g}s"
+_SYNONYMS: dict[str, dict[str, dict[str, str]]] = {}
 
 
-def _synonym(cfg: dict[str, Any], key: str, value: Any) -> Any:
-    if not isinstance(value, str):
-        return value
-    table = cfg["synonyms"].get(key) or {}
-    table = {norm_text(k): norm_text(v) for k, v in table.items()}
-    return table.get(value, value)
+def _synonym_tables(cfg: MetricsConfig) -> dict[str, dict[str, str]]:
+    """The free-text synonyms, normalised like the fields (cached per config)."""
+    key = metric_config_hash(cfg)
+    if key not in _SYNONYMS:
+        _SYNONYMS[key] = {f: {norm_text(k): norm_text(v) for k, v in t.items()} for f, t in cfg.synonyms.items()}
+    return _SYNONYMS[key]
 
 
 def truth_fields(record: Mapping[str, Any]) -> ParsedOutput:
-    """The record's ground truth read by the same parser as the predictions (same normalisation)."""
-    return parse_generation(target_to_json(record["target"], "full"), "full")
+    """The record's ground truth read by the same field readers as the predictions (same normalisation)."""
+    return parse_object(record["target"], "full")
 
 
-def _field_correct(name: str, pred: ParsedOutput, truth: ParsedOutput, cfg: dict[str, Any]) -> bool:
+def _field_correct(name: str, pred: ParsedOutput, truth: ParsedOutput, cfg: MetricsConfig,
+                   synonyms: dict[str, dict[str, str]]) -> bool:
     if name in pred.failures or name not in pred.fields:
         return False
     if name.startswith("critical."):
@@ -113,265 +91,374 @@ def _field_correct(name: str, pred: ParsedOutput, truth: ParsedOutput, cfg: dict
         if not t_present or not p_present:
             return t_present == p_present  # "no critical object" right only when there is none
         if name == "critical.distance_m":
-            return M.distance_correct(pred.fields[name], truth.fields.get(name), cfg["distance"]["abs_tol_m"], cfg["distance"]["rel_tol"])
+            return M.distance_correct(pred.fields[name], truth.fields.get(name), cfg.distance.abs_tol_m, cfg.distance.rel_tol)
     key = name.split(".", 1)[1]
-    p, t = _synonym(cfg, key, pred.fields[name]), _synonym(cfg, key, truth.fields.get(name))
+    table = synonyms.get(key) or {}
+    p, t = pred.fields[name], truth.fields.get(name)
+    if isinstance(p, str):
+        p = table.get(p, p)
+    if isinstance(t, str):
+        t = table.get(t, t)
     return t is not None and p == t
 
 
-def _round(x: float | None, nd: int = 4) -> float | None:
-    return None if x is None or (isinstance(x, float) and math.isnan(x)) else round(float(x), nd)
+# ----------------------------------------------------------------------------------------------
+# What each record contributes, prepared once per record and config
 
 
-def score_sample(record: Mapping[str, Any], text: str | None, cfg: Any = None) -> dict[str, Any]:
-    """Score one record's generation (None = no generation); returns the per-sample row."""
-    cfg = metrics_config(cfg)
-    variant = cfg["variant"]
-    expected = VARIANT_FIELDS[variant]
-    pred = parse_generation(text, variant) if text is not None else ParsedOutput(
-        error="no generation for this record", failures={n: "no generation" for n in expected})
+@dataclass
+class PreparedRecord:
+    """A record's truth and arrays for scoring (everything that does not depend on the generation)."""
+
+    meta: dict[str, Any]  # id, scenario, subset, target_source, time_to_impact_s, ...
+    truth: ParsedOutput
+    truth_traj: np.ndarray | None  # (6, 2)
+    expert_traj: np.ndarray | None  # (6, 2)
+    times: np.ndarray  # (6,) waypoint times [s]
+    ego_lw: np.ndarray  # (2,) ego box for the waypoint collision metric
+    actor_boxes: np.ndarray  # (N, 6, 5) counted actors at the waypoint times
+    actor_ids: list[Any]
+    n_extrapolated: int  # counted actor poses past a recording's end (constant velocity)
+    full_future: bool  # the recorded ego future covers the horizon (VAD's fut_valid_flag)
+    safety: SafetyRecord | None
+    safety_error: str | None
+
+
+def prepare_record(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRecord:
+    """Truth, trajectories and actor boxes of one record.
+
+    Raises:
+        KeyError, TypeError, ValueError: the record is malformed (the caller turns it into a
+            ``score_error`` row).
+    """
+    labels = record["labels"]
+    target = record["target"]
     truth = truth_fields(record)
-    labels = record.get("labels", {})
-    row: dict[str, Any] = {
-        "id": record["id"],
-        "scenario": record.get("scenario"),
-        "scenario_type": record.get("scenario_type"),
-        "frame": record.get("frame"),
-        "collision_scene": bool(record.get("collision_scene")),
+    tt = truth.fields.get(TRAJECTORY)
+    ef = labels.get("expert_future")
+    times = np.asarray(labels.get("waypoint_times_s") or WAYPOINT_TIMES_S, dtype=np.float64)
+    if times.shape != (NUM_WAYPOINTS,):
+        raise ValueError(f"labels.waypoint_times_s must hold {NUM_WAYPOINTS} times, got {labels.get('waypoint_times_s')}")
+    c = cfg.collision
+    if c.ego_size_m is not None:
+        ego_lw = np.asarray(c.ego_size_m, dtype=np.float64)
+    else:
+        ego_lw = np.asarray((labels.get("ego_size_m") or c.default_ego_size_m)[:2], dtype=np.float64)
+    actors = labels.get("actors_future") or []
+    keep = M.counted_mask([a.get("category") for a in actors], [bool(a.get("is_static")) for a in actors], c.classes,
+                          c.vehicle_classes, c.include_static)
+    counted = [a for a, k in zip(actors, keep, strict=True) if k]
+    boxes = np.full((len(counted), NUM_WAYPOINTS, 5), np.nan)
+    if counted:
+        boxes[..., :3] = np.array([a["poses"] for a in counted], dtype=np.float64).reshape(len(counted), NUM_WAYPOINTS, 3)
+        boxes[..., 3:] = np.array([a["size_m"][:2] for a in counted], dtype=np.float64)[:, None, :]
+    n_ex = int(sum(sum(bool(e) for e in (a.get("extrapolated") or [])) for a in counted))
+    tti = labels.get("time_to_impact_s")
+    meta = {
+        "id": record["id"], "scenario": record.get("scenario"), "scenario_type": record.get("scenario_type"),
+        "frame": record.get("frame"), "collision_scene": bool(record.get("collision_scene")),
         "subset": "negative" if record.get("collision_scene") else "positive",
-        "target_source": labels.get("target_source"),
-        "variant": variant,
-        "parse": pred.to_dict() | {"generated": text is not None},
-        "generation": text,
+        "target_source": labels.get("target_source"), "time_to_impact_s": tti,
     }
+    safety, safety_error = None, None
+    if cfg.safety.enabled:
+        try:
+            safety = prepare_safety(record, cfg.safety)
+        except (KeyError, TypeError, ValueError, StopIteration) as exc:
+            safety_error = f"{type(exc).__name__}: {exc}"
+    del target
+    return PreparedRecord(
+        meta=meta, truth=truth,
+        truth_traj=None if tt is None else np.asarray(tt, dtype=np.float64),
+        expert_traj=None if ef is None else np.asarray(ef, dtype=np.float64).reshape(NUM_WAYPOINTS, 2),
+        times=times, ego_lw=ego_lw, actor_boxes=boxes, actor_ids=[a.get("id") for a in counted], n_extrapolated=n_ex,
+        full_future=int(labels.get("future_steps_extrapolated") or 0) == 0, safety=safety, safety_error=safety_error)
 
-    # Language fields (stages 1-5 categorical fields).
+
+def prepare_records(records: Sequence[Mapping[str, Any]], cfg: Any = None) -> list[PreparedRecord | str]:
+    """:func:`prepare_record` of each record, or the error message of a record that cannot be scored.
+
+    Reuse the result across several :func:`score_generations` calls on the same records and config
+    (``prepared=``), e.g. the baselines.
+    """
+    mcfg = resolve_metrics(cfg)
+    out: list[PreparedRecord | str] = []
+    for rec in records:
+        try:
+            out.append(prepare_record(rec, mcfg))
+        except Exception as exc:  # noqa: BLE001 - one broken record must not stop the run; it is counted
+            out.append(f"{type(exc).__name__}: {exc}"[:500])
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Per-sample text work
+
+
+def _text_row(prep: PreparedRecord, text: str | None, cfg: MetricsConfig, synonyms) -> tuple[dict[str, Any], ParsedOutput]:
+    """The row's fields that come from the text (parse, field verdicts, risk, meta-action, tree)."""
+    variant = cfg.variant
+    expected = VARIANT_FIELDS[variant]
+    pred = parse_generation(text, variant, cfg.max_abs_coordinate_m) if text is not None else ParsedOutput(
+        error="no generation for this record", failures={n: "no generation" for n in expected})
+    truth = prep.truth
+    row: dict[str, Any] = dict(prep.meta)
+    row["variant"] = variant
+    row["parse"] = pred.to_dict() | {"generated": text is not None}
+    row["generation"] = text
     fields: dict[str, dict[str, Any]] = {}
     for name in expected:
         if name == TRAJECTORY:
             continue
-        fields[name] = {
-            "pred": pred.fields.get(name),
-            "truth": truth.fields.get(name),
-            "correct": _field_correct(name, pred, truth, cfg),
-        }
+        fields[name] = {"pred": pred.fields.get(name), "truth": truth.fields.get(name),
+                        "correct": _field_correct(name, pred, truth, cfg, synonyms)}
     row["fields"] = fields
     lang = [n for n in expected if n in LANGUAGE_FIELDS]
     row["lang_correct"] = sum(fields[n]["correct"] for n in lang)
     row["lang_total"] = len(lang)
     row["stage_correct"] = {s: [sum(fields[n]["correct"] for n in names if n in fields), sum(n in fields for n in names)]
                             for s, names in STAGES.items()}
-
-    # Risk.
     row["risk_truth"] = truth.fields.get("risk.level")
     if "risk.level" in expected:
         row["risk_pred"] = pred.fields.get("risk.level")
         row["risk_correct"] = fields["risk.level"]["correct"]
-    # Meta-action and tree consistency.
-    t_meta = (truth.fields.get("meta.short"), truth.fields.get("meta.long"))
-    row["meta_truth"] = list(t_meta)
+    row["meta_truth"] = [truth.fields.get("meta.short"), truth.fields.get("meta.long")]
     if "meta.short" in expected:
         p_meta = (pred.fields.get("meta.short"), pred.fields.get("meta.long"))
         row["meta_pred"] = list(p_meta)
         row["meta_correct"] = fields["meta.short"]["correct"] and fields["meta.long"]["correct"]
-    if "meta.short" in expected and LEAF_NAMES[0] in expected:
-        safe_leaves = [n for n in LEAF_NAMES if pred.fields.get(n) == "Safe"]
-        row["model_safe_leaves"] = [n.split(".", 1)[1] for n in safe_leaves]
-        chosen = f"leaf.{p_meta[0]}-{p_meta[1]}" if None not in p_meta else None
-        row["tree_consistent"] = chosen is not None and chosen in safe_leaves
+        if LEAF_NAMES[0] in expected:
+            safe_leaves = [n for n in LEAF_NAMES if pred.fields.get(n) == "Safe"]
+            row["model_safe_leaves"] = [n.split(".", 1)[1] for n in safe_leaves]
+            chosen = f"leaf.{p_meta[0]}-{p_meta[1]}" if None not in p_meta else None
+            row["tree_consistent"] = chosen is not None and chosen in safe_leaves
     if LEAF_NAMES[0] in expected:
         row["cf_correct"] = {n.split(".", 1)[1]: fields[n]["correct"] for n in LEAF_NAMES}
-
-    # Trajectory: L2 and collisions.
-    truth_traj = truth.fields.get(TRAJECTORY)
-    expert_traj = labels.get("expert_future")
     traj = pred.fields.get(TRAJECTORY)
     row["trajectory_parsed"] = traj is not None
-    used = traj if traj is not None else [(0.0, 0.0)] * len(M.WAYPOINT_TIMES_S)  # "stationary" fallback
+    row["trajectory_implausible"] = pred.trajectory_implausible
     row["trajectory_pred"] = [list(p) for p in traj] if traj is not None else None
-    row["trajectory_truth"] = [list(p) for p in truth_traj] if truth_traj is not None else None
-    times = labels.get("waypoint_times_s") or list(M.WAYPOINT_TIMES_S)
-    refs = {"l2": truth_traj if cfg["l2_reference"] == "target" else expert_traj,
-            "l2_target": truth_traj, "l2_expert": expert_traj}
-    for prefix, ref in refs.items():
-        if ref is None:
-            continue
-        err = M.l2_per_waypoint(used, ref)
-        row[f"{prefix}_per_waypoint"] = [round(float(e), 4) for e in err]
-        for conv in cfg["l2_conventions"]:
-            for h in cfg["horizons_s"]:
-                row[f"{prefix}_{conv}@{_fmt_h(h)}"] = _round(M.l2_at_horizon(err, h, conv, times))
-    ccfg = cfg["collision"]
-    ego_lw = (labels.get("ego_size_m") or ccfg["default_ego_size_m"])[:2]
-    actors = M.counted_actors(labels.get("actors_future") or [], ccfg["classes"], ccfg["vehicle_classes"], ccfg["include_static"])
-    row["n_actors_counted"] = len(actors)
-    row["n_actor_poses_extrapolated"] = int(sum(sum(bool(e) for e in (a.get("extrapolated") or [])) for a in actors))
-    if traj is not None:
-        steps, ids = M.collision_steps(traj, actors, ego_lw, ccfg["min_heading_step_m"])
-    else:
-        steps = np.full(len(times), bool(cfg["unparsed_collides"]))
-        ids = [[] for _ in times]
-    row["coll_steps"] = [bool(s) for s in steps]
-    row["coll_actor_ids"] = ids
-    for h in cfg["horizons_s"]:
-        for agg, v in M.collision_aggregates(steps, h, times).items():
-            row[f"coll_{agg}@{_fmt_h(h)}"] = v
-    if truth_traj is not None:  # the target's own outcome under the same check, for reference
-        t_steps, _ = M.collision_steps(truth_traj, actors, ego_lw, ccfg["min_heading_step_m"])
-        row["target_coll_any@3s"] = float(t_steps[M.time_mask(times, 3.0)].any())
-    return row
+    row["trajectory_truth"] = prep.truth_traj.tolist() if prep.truth_traj is not None else None
+    return row, pred
 
 
 # ----------------------------------------------------------------------------------------------
-# Aggregation
+# Batched numbers
 
 
-def _mean(values: Iterable[float]) -> float | None:
-    vals = [float(v) for v in values]
-    return float(np.mean(vals)) if vals else None
+def _fmt_h(h: float) -> str:
+    return f"{h:g}s"
 
 
-def summarize(rows: Sequence[dict[str, Any]], cfg: Any = None) -> dict[str, Any]:
-    """Aggregate per-sample rows into the positive / negative / mixed summary."""
-    cfg = metrics_config(cfg)
-    variant = cfg["variant"]
-    expected = VARIANT_FIELDS[variant]
-    has_reasoning = any(n in expected for n in STAGE1 + STAGE2 + STAGE3 + LEAF_NAMES)
-    out: dict[str, Any] = {}
-    for subset in SUBSETS:
-        sub = [r for r in rows if subset == "mixed" or r["subset"] == subset]
-        s: dict[str, Any] = {"n": len(sub)}
-        out[subset] = s
-        if not sub:
-            continue
-        s["parse_failure_rate"] = _mean(not r["parse"]["json_ok"] for r in sub)
-        s["schema_invalid_rate"] = _mean(not r["parse"]["schema_valid"] for r in sub)
-        s["field_failure_rate"] = _mean(len(r["parse"]["failures"]) / len(expected) for r in sub)
-        s["trajectory_failure_rate"] = _mean(not r["trajectory_parsed"] for r in sub)
-        # Language.
-        tot = sum(r["lang_total"] for r in sub)
-        s["language_acc"] = (sum(r["lang_correct"] for r in sub) / tot) if (tot and has_reasoning) else None
-        for stage in STAGES:
-            c = sum(r["stage_correct"][stage][0] for r in sub)
-            t = sum(r["stage_correct"][stage][1] for r in sub)
-            s[f"language_acc/{stage}"] = c / t if t else None
-        for name in expected:
-            if name != TRAJECTORY:
-                s[f"field_acc/{name}"] = _mean(r["fields"][name]["correct"] for r in sub)
-        # Risk.
-        if "risk.level" in expected:
-            s["risk_acc"] = _mean(r["risk_correct"] for r in sub)
-            unsafe = [r for r in sub if r["risk_truth"] == "Unsafe"]
-            flagged = [r for r in sub if r.get("risk_pred") == "Unsafe"]
-            s["n_unsafe_truth"] = len(unsafe)
-            s["risk_recall"] = _mean(r["risk_pred"] == "Unsafe" for r in unsafe) if unsafe else None
-            s["risk_precision"] = _mean(r["risk_truth"] == "Unsafe" for r in flagged) if flagged else None
-        else:
-            s["risk_acc"] = s["risk_recall"] = s["risk_precision"] = None
-            s["n_unsafe_truth"] = sum(r["risk_truth"] == "Unsafe" for r in sub)
-        # Counterfactual tree.
-        if LEAF_NAMES[0] in expected:
-            s["cf_acc"] = _mean(v for r in sub for v in r["cf_correct"].values())
-            for leaf in LEAF_NAMES:
-                key = leaf.split(".", 1)[1]
-                s[f"cf_acc/{key}"] = _mean(r["cf_correct"][key] for r in sub)
-        if "tree_consistent" in sub[0]:
-            s["tree_consistency"] = _mean(r["tree_consistent"] for r in sub)
-            any_safe = [r for r in sub if r["model_safe_leaves"]]
-            s["no_safe_leaf_rate"] = 1.0 - len(any_safe) / len(sub)  # the model judged every leaf Unsafe (or none parsed)
-            s["tree_consistency_when_any_safe"] = _mean(r["tree_consistent"] for r in any_safe) if any_safe else None
-        if "meta_correct" in sub[0]:
-            s["meta_action_acc"] = _mean(r["meta_correct"] for r in sub)
-        # Trajectory.
-        for prefix in ("l2", "l2_target", "l2_expert"):
-            for conv in cfg["l2_conventions"]:
-                for h in cfg["horizons_s"]:
-                    key = f"{prefix}_{conv}@{_fmt_h(h)}"
-                    vals = [r[key] for r in sub if key in r]
-                    if vals:
-                        s[key] = _mean(vals)
-                    if prefix == "l2":
-                        parsed = [r[key] for r in sub if key in r and r["trajectory_parsed"]]
-                        s[f"{key}_parsed_only"] = _mean(parsed)
-        for h in cfg["horizons_s"]:
-            for agg in ("any", "step", "mean"):
-                key = f"coll_{agg}@{_fmt_h(h)}"
-                s[key] = _mean(r[key] for r in sub)
-        tc = [r["target_coll_any@3s"] for r in sub if "target_coll_any@3s" in r]
-        if tc:
-            s["target_coll_any@3s"] = _mean(tc)
-        s["n_actor_poses_extrapolated"] = int(sum(r["n_actor_poses_extrapolated"] for r in sub))
+def _numeric(rows: list[dict[str, Any]], preps: list[PreparedRecord], preds: list[np.ndarray | None],
+             cfg: MetricsConfig, idm: IDMParams, rule: FollowerRule) -> None:
+    """L2, waypoint collisions and safety scores of every row, in one pass over all samples."""
+    s_count = len(rows)
+    if not s_count:
+        return
+    parsed = np.array([p is not None for p in preds], dtype=bool)
+    wp = np.zeros((s_count, NUM_WAYPOINTS, 2))  # "stationary" fallback of an unreadable trajectory
+    for i, p in enumerate(preds):
+        if p is not None:
+            wp[i] = p
+    nan6 = np.full((NUM_WAYPOINTS, 2), np.nan)
+    truth = np.stack([p.truth_traj if p.truth_traj is not None else nan6 for p in preps])
+    expert = np.stack([p.expert_traj if p.expert_traj is not None else nan6 for p in preps])
+    times = np.stack([p.times for p in preps])
+    same_times = bool(np.all(np.abs(times - times[:1]) < 1e-9))
+    refs = {"l2": truth if cfg.l2_reference == "target" else expert, "l2_target": truth, "l2_expert": expert}
+    for prefix, ref in refs.items():
+        err = M.l2_errors_batch(wp, ref)  # NaN rows: no reference
+        has = np.isfinite(err).all(axis=1)
+        vals = {}
+        for conv in cfg.l2_conventions:
+            for h in cfg.horizons_s:
+                if same_times:
+                    vals[f"{prefix}_{conv}@{_fmt_h(h)}"] = M.l2_horizon_batch(err, h, conv, times[0])
+                else:
+                    vals[f"{prefix}_{conv}@{_fmt_h(h)}"] = np.array(
+                        [M.l2_at_horizon(e, h, conv, t) for e, t in zip(err, times, strict=True)])
+        err_l = err.tolist()
+        val_l = {k: v.tolist() for k, v in vals.items()}
+        for i, row in enumerate(rows):
+            if not has[i]:
+                continue
+            row[f"{prefix}_per_waypoint"] = err_l[i]
+            for key, v in val_l.items():
+                row[key] = v[i]
+    # Waypoint collisions, every sample x step x actor at once.
+    c = cfg.collision
+    n_max = max((p.actor_boxes.shape[0] for p in preps), default=0)
+    actors = np.full((s_count, n_max, NUM_WAYPOINTS, 5), np.nan)
+    for i, p in enumerate(preps):
+        actors[i, : p.actor_boxes.shape[0]] = p.actor_boxes
+    lw = np.stack([p.ego_lw for p in preps])
+    ego = M.ego_boxes_batch(wp, lw, c.heading, c.min_heading_step_m, c.box_offset_m)
+    hit = M.collision_hits_batch(ego, actors)  # (S, N, K)
+    steps = hit.any(axis=1)
+    steps[~parsed] = bool(cfg.unparsed_collides)
+    masked = np.zeros_like(steps)
+    target_steps = None
+    if np.isfinite(truth).all(axis=(1, 2)).any():
+        target_ego = M.ego_boxes_batch(np.nan_to_num(truth), lw, c.heading, c.min_heading_step_m, c.box_offset_m)
+        target_steps = M.collision_hits_batch(target_ego, actors).any(axis=1)
+    if c.gt_mask == "expert":
+        expert_ego = M.ego_boxes_batch(np.nan_to_num(expert), lw, c.heading, c.min_heading_step_m, c.box_offset_m)
+        masked = M.collision_hits_batch(expert_ego, actors).any(axis=1) & np.isfinite(expert).all(axis=(1, 2))[:, None]
+    counted = steps & ~masked
+    aggs = {}
+    for h in cfg.horizons_s:
+        for agg, v in M.collision_aggregates_batch(counted, h, times[0]).items():
+            aggs[f"coll_{agg}@{_fmt_h(h)}"] = v.tolist()
+    t3 = M.time_mask(times[0], 3.0)
+    steps_l, masked_l = steps.tolist(), masked.tolist()
+    target_any = target_steps[:, t3].any(axis=1).tolist() if target_steps is not None else None
+    hit_ids: dict[int, list[list[Any]]] = {}
+    for i, n, k in zip(*(a.tolist() for a in np.nonzero(hit & parsed[:, None, None])), strict=True):
+        hit_ids.setdefault(i, [[] for _ in range(NUM_WAYPOINTS)])[k].append(preps[i].actor_ids[n])
+    for i, (row, p) in enumerate(zip(rows, preps, strict=True)):
+        row["n_actors_counted"] = p.actor_boxes.shape[0]
+        row["n_actor_poses_extrapolated"] = p.n_extrapolated
+        row["full_future"] = p.full_future
+        row["coll_steps"] = steps_l[i]
+        if c.gt_mask != "none":
+            row["coll_steps_gt_masked"] = masked_l[i]
+        row["coll_actor_ids"] = hit_ids.get(i) or [[] for _ in range(NUM_WAYPOINTS)]
+        for key, v in aggs.items():
+            row[key] = v[i]
+        if target_any is not None and p.truth_traj is not None:
+            row["target_coll_any@3s"] = float(target_any[i])
+    # Safety scores of the plans whose records carry the rollout blocks.
+    ok = [i for i, p in enumerate(preps) if p.safety is not None]
+    for i, p in enumerate(preps):
+        if p.safety is None and cfg.safety.enabled:
+            rows[i]["safety_error"] = p.safety_error
+    if ok:
+        res = safety_scores([preps[i].safety for i in ok], wp[ok], parsed[ok], cfg.safety, idm, rule)
+        lists = {k: v.tolist() for k, v in res.items()}
+        for j, i in enumerate(ok):
+            row = rows[i]
+            for key, vals in lists.items():
+                v = vals[j]
+                row[key] = None if v != v else v  # NaN -> None (undefined)
+            if row["plan_contact_actor_id"] is not None:
+                row["plan_contact_actor_id"] = int(row["plan_contact_actor_id"])
+
+
+def _generations_dict(generations: Mapping[str, str] | Iterable[Mapping[str, Any]]) -> dict[str, str | None]:
+    if isinstance(generations, Mapping):
+        return dict(generations)
+    out: dict[str, str | None] = {}
+    for k, g in enumerate(generations):
+        gid = g["id"]
+        if gid in out:
+            raise ValueError(f"generations: duplicate id {gid!r} (row {k + 1}); one answer per record is scored, "
+                             "never the last one silently")
+        out[gid] = g.get("text")
     return out
 
 
-def conventions(cfg: dict[str, Any]) -> dict[str, str]:
-    """Human-readable statement of every convention behind the summary's keys."""
-    c = cfg["collision"]
-    return {
-        "l2_avg@T": "mean Euclidean error (m) over waypoints with time <= T (ST-P3 / VAD / OmniDrive); the paper's L2 columns",
-        "l2_at@T": "Euclidean error (m) of the waypoint at exactly T (UniAD)",
-        "l2_reference": f"'l2_*' keys measure against the {cfg['l2_reference']} trajectory; 'l2_target_*' against the "
-                        "record's target trajectory, 'l2_expert_*' against the recorded (expert) future",
-        "l2_*_parsed_only": "the same mean over samples whose trajectory parsed (diagnostic; the headline keeps every sample)",
-        "unparsed": f"an unreadable trajectory counts with the '{cfg['unparsed_trajectory']}' fallback (all waypoints at the "
-                    f"origin) for L2 and {'as a collision at every step' if cfg['unparsed_collides'] else 'as no collision'}; "
-                    "unreadable fields count as wrong; nothing leaves a denominator",
-        "coll_any@T": "fraction of samples whose ego box overlaps an actor's box at any waypoint <= T (OmniDrive); the paper's Coll.",
-        "coll_step@T": "fraction of samples colliding at the waypoint at exactly T (UniAD per-step)",
-        "coll_mean@T": "mean over samples of the fraction of waypoints <= T in collision (VAD / ST-P3)",
-        "collision_boxes": f"ego box {c['default_ego_size_m'][0]} x {c['default_ego_size_m'][1]} m unless labels.ego_size_m; heading "
-                           f"from consecutive waypoints (origin to first), previous heading kept for steps < {c['min_heading_step_m']} m; "
-                           f"oriented-box overlap (touching counts) against {c['classes']} actors"
-                           f"{'' if c['include_static'] else ' (static props excluded)'} at the same time",
-        "actors_extrapolated": "other actors follow their recorded futures; past the end of a recording they are extrapolated "
-                               "at constant velocity (labels.actors_future[].extrapolated)",
-        "language_acc": "correct scored fields / scored fields over all samples (scene 3, critical object 4, risk 1, "
-                        "9 leaves, meta-action 2, as far as the variant has them); N/A for variants without stages 1-4",
-        "distance": f"critical-object distance correct within max({cfg['distance']['abs_tol_m']} m, "
-                    f"{cfg['distance']['rel_tol'] * 100:g} %) of the truth",
-        "risk": "Safe vs Unsafe at the analysis frame, Unsafe positive; recall N/A (null) when a subset has no Unsafe truth",
-        "tree_consistency": "chosen meta-action is one of the leaves the model itself judged Safe (all samples; a sample "
-                            "whose leaves are all Unsafe or unreadable is inconsistent); tree_consistency_when_any_safe: "
-                            "over the samples with at least one leaf judged Safe; no_safe_leaf_rate: the rest",
-        "rates": "rates and accuracies are fractions in [0, 1] in JSON, printed as %",
-        "subsets": "positive = normal scenes (collision_scene false), negative = accident scenes, mixed = all",
-    }
-
-
 def score_generations(records: Sequence[Mapping[str, Any]], generations: Mapping[str, str] | Iterable[Mapping[str, Any]],
-                      cfg: Any = None) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+                      cfg: Any = None, *, prepared: Sequence[PreparedRecord | str] | None = None,
+                      dataset: str | Path | None = None, split: str | None = None, seeds: Sequence[int] | None = None,
+                      agents: Mapping[str, Any] | None = None) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Score generation texts against records.
 
     Args:
         records: dataset records (docs/records.md), every one is scored.
-        generations: ``{id: text}`` or an iterable of ``{"id", "text"}`` rows (later rows win).
-            Records without a generation count as unparseable.
-        cfg: the metrics config (``configs/eval/metrics/default.yaml`` keys; a dict, a DictConfig or
-            None for the defaults). ``variant`` says which answer format the texts follow.
+        generations: ``{id: text}`` or an iterable of ``{"id", "text"}`` rows (a repeated id is an
+            error). Records without a generation count as unparseable.
+        cfg: the metrics config (a :class:`MetricsConfig`, a dict or DictConfig of
+            ``configs/eval/metrics/<preset>.yaml`` keys, or None for the default preset).
+            ``variant`` says which answer format the texts follow.
+        prepared: :func:`prepare_records` of ``records`` under the same config (reused across calls).
+        dataset, split, seeds: provenance for the protocol card (the dataset's manifest is hashed).
+        agents: the contact test's IDM and follower settings (``{"idm": {...}, "follower": {...}}``,
+            e.g. the dataset manifest's labeller config); defaults when absent.
 
     Returns:
-        ``(per_sample, summary)``: one row per record (every field, every metric), and
-        ``{"variant", "n", "n_missing_generations", "subsets": {positive, negative, mixed}, "conventions",
-        "notes", "metrics_config"}``.
+        ``(per_sample, summary)``: one row per record (every field, every metric, or ``score_error``),
+        and ``{"variant", "n", "n_missing_generations", "n_score_errors", "score_errors", "subsets",
+        "groups", "conventions", "notes", "protocol", "metrics_config"}``.
     """
-    mcfg = metrics_config(cfg)
-    gens = dict(generations) if isinstance(generations, Mapping) else {g["id"]: g.get("text") for g in generations}
-    rows = [score_sample(rec, gens.get(rec["id"]), mcfg) for rec in records]
-    n_extra = len(set(gens) - {r["id"] for r in records})
-    subsets = summarize(rows, mcfg)
-    notes = [
-        "Other actors past a recording's end are extrapolated at constant velocity "
-        f"({subsets['mixed'].get('n_actor_poses_extrapolated', 0)} extrapolated actor poses among the counted actors).",
-    ]
+    was_enabled = gc.isenabled()
+    gc.disable()  # scoring allocates millions of small objects and frees them in bulk: no cycle collections
+    try:
+        return _score(records, generations, cfg, prepared, dataset, split, seeds, agents)
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _score(records, generations, cfg, prepared, dataset, split, seeds, agents):
+    mcfg = resolve_metrics(cfg)
+    gens = _generations_dict(generations)
+    preps = list(prepared) if prepared is not None else prepare_records(records, mcfg)
+    if len(preps) != len(records):
+        raise ValueError(f"prepared holds {len(preps)} records, records {len(records)}")
+    idm_cfg = IDMParams(**dict((agents or {}).get("idm") or {}))
+    rule = FollowerRule(**dict((agents or {}).get("follower") or {}))
+    synonyms = _synonym_tables(mcfg)
+    rows: list[dict[str, Any]] = []
+    good_rows, good_preps, good_preds = [], [], []
+    errors = []
+    for rec, prep in zip(records, preps, strict=True):
+        rid = rec.get("id") if isinstance(rec, Mapping) else None
+        try:
+            if isinstance(prep, str):
+                raise ValueError(prep)
+            row, pred = _text_row(prep, gens.get(prep.meta["id"]), mcfg, synonyms)
+        except Exception as exc:  # noqa: BLE001 - scored in isolation: the failure is a counted row
+            msg = f"{type(exc).__name__}: {exc}"[:500] if not isinstance(prep, str) else prep
+            rows.append({"id": rid, "score_error": msg, "subset": None})
+            errors.append({"id": rid, "error": msg})
+            continue
+        rows.append(row)
+        good_rows.append(row)
+        good_preps.append(prep)
+        traj = pred.fields.get(TRAJECTORY)
+        good_preds.append(None if traj is None else np.asarray(traj, dtype=np.float64))
+    _numeric(good_rows, good_preps, good_preds, mcfg, idm_cfg, rule)
+    ids = {r.get("id") for r in rows}
+    n_extra = len(set(gens) - ids)
+    subsets, groups, scene_stats = summarize(good_rows, mcfg)
+    n_ex = subsets["mixed"].get("n_actor_poses_extrapolated", 0)
+    notes = [f"Other actors past a recording's end are extrapolated at constant velocity ({n_ex} extrapolated actor "
+             "poses among the counted actors)."]
     if n_extra:
         notes.append(f"{n_extra} generation ids match no record and were ignored.")
+    if errors:
+        notes.append(f"{len(errors)} records could not be scored (score_error rows in per_sample.jsonl); they are "
+                     "left out of every metric.")
+    n_implausible = sum(bool(r.get("trajectory_implausible")) for r in good_rows)
+    if n_implausible:
+        notes.append(f"{n_implausible} trajectories had implausible coordinates (beyond {mcfg.max_abs_coordinate_m:g} m) "
+                     "and were rejected as unparseable.")
+    n_no_safety = sum(1 for r in good_rows if r.get("safety_error"))
+    if n_no_safety:
+        notes.append(f"{n_no_safety} records lack the rollout blocks of labeller=rollout: no safety scores for them.")
     summary = {
-        "variant": mcfg["variant"],
+        "variant": mcfg.variant,
         "n": len(rows),
-        "n_missing_generations": sum(not r["parse"]["generated"] for r in rows),
+        "n_missing_generations": sum(1 for r in good_rows if not r["parse"]["generated"]),
+        "n_implausible_trajectories": n_implausible,
+        "n_score_errors": len(errors),
+        "score_errors": errors[:100],
         "subsets": subsets,
+        "groups": groups,
         "conventions": conventions(mcfg),
         "notes": notes,
-        "metrics_config": mcfg,
+        "protocol": protocol_card(mcfg, dataset=dataset, split=split, seeds=list(seeds or []),
+                                  safety_agents={"idm": dataclasses.asdict(idm_cfg), "follower": dataclasses.asdict(rule),
+                                                 "source": (agents or {}).get("source", "defaults")}),
+        "metrics_config": mcfg.model_dump(mode="json"),
+        "metric_config_hash": metric_config_hash(mcfg),
     }
+    summary["_scene_stats"] = scene_stats  # written to scene_stats.json by the caller, not into summary.json
     return rows, summary
+
+
+def score_sample(record: Mapping[str, Any], text: str | None, cfg: Any = None) -> dict[str, Any]:
+    """Score one record's generation (None = no generation); returns its per-sample row."""
+    rows, _ = score_generations([record], {record["id"]: text} if text is not None else {}, cfg)
+    return rows[0]

@@ -1,0 +1,590 @@
+"""Safety scores of any planned trajectory through the labeller's 0.1 s contact test and agents.
+
+A plan (6 waypoints at 0.5 s, ego frame at t) is first *tracked* at 0.1 s: a cubic spline through
+the origin and the waypoints, leaving the origin with the ego's velocity at t (``labels.ego_speed_mps``
+straight ahead) and ending with zero curvature; heading from the spline's velocity (kept while slower
+than ``safety.heading_min_speed_mps``), speed its magnitude. The tracked plan then meets the record's
+actors exactly as a counterfactual leaf did in the labeller (:mod:`ccot.labels.rollout`): every
+counted actor replays its log (``labels.actors_future[].rollout``), the ego's followers react with
+IDM along their own logged path (``labels.safety.reactive=idm``), poses are rounded to 4 decimals,
+and the ego box grown by ``labels.safety.margin_m`` is tested against every actor box at each step
+t + 0.1 ... t + 3.0 s. :func:`judge_plans` runs that test for many samples in one padded pass
+(samples x actors x steps); its verdicts equal :func:`ccot.labels.rollout.rollout_outcomes` step for
+step (tests/eval/test_safety.py checks every window of fresh simulated sets).
+
+Scores (docs/evaluation.md, "Safety scores"):
+
+- ``mitigation`` (NeuroNCAP style), accident windows where the keep-speed leaf makes contact:
+  5 without contact, else ``4 * max(0, 1 - v_impact / v_ref)`` with ``v_ref`` the keep-speed leaf's
+  impact speed; undefined (null) elsewhere.
+- PDM-style sub-scores (NAVSIM v1) *without the drivable-area term*: ``pdm_nc`` at-fault
+  no-collision (1, 0.5 after a static prop, 0), ``pdm_ttc`` (no at-fault contact of the
+  constant-velocity ego box within 0.9 s, i.e. TTC >= 0.95 s), ``pdm_ep`` ego progress along the
+  recorded path relative to the expert's, ``pdm_comfort`` (nuPlan's bounds) and
+  ``pdm_score_no_dac = NC * (5 TTC + 5 EP + 2 C) / 12``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import cache
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ccot.constants import DT_S, NUM_WAYPOINTS, ROLLOUT_STEPS, WAYPOINT_DT_S
+from ccot.eval.protocol import ComfortBounds, PDMConfig, SafetyConfig
+from ccot.geometry import boxes_overlap, follow_paths, project_onto_paths, wrap_angle
+from ccot.idm import IDMParams, follow_leaders
+from ccot.labels.rollout import ROUND_DECIMALS, FollowerRule
+from ccot.labels.schema import LEAF_ORDER
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+K = ROLLOUT_STEPS  # 0.1 s steps after t
+AGENT_CLASSES = ("car", "van", "truck", "cyclist", "motorcycle", "pedestrian")  # road users (nuPlan AGENT_TYPES)
+CHUNK = 2048  # samples judged per pass (memory ~ CHUNK x near actors x 31 x 10 look-aheads x 5 floats)
+
+
+# ----------------------------------------------------------------------------------------------
+# Tracking: 6 waypoints -> 31 states at 0.1 s
+
+
+@cache
+def _spline_operators() -> tuple[tuple[FloatArray, FloatArray], ...]:
+    """Linear maps (position, velocity, acceleration at t = 0, 0.1 ... 3.0 s) of the clamped cubic
+    spline through knots p_0 = 0, p_1..p_6 at 0.5 s spacing with p'(0) = v0 and p''(3 s) = 0.
+
+    Each operator is ``(Lp (31, 7), Lv (31,))``: value = Lp @ p + Lv * v0.
+    """
+    n, h = NUM_WAYPOINTS, WAYPOINT_DT_S
+    a = np.zeros((n, n))  # unknown knot slopes m_1 .. m_n
+    bp = np.zeros((n, n + 1))
+    bv = np.zeros(n)
+    for j in range(1, n + 1):
+        r = j - 1
+        if j < n:  # C2 at interior knots: m_{j-1} + 4 m_j + m_{j+1} = 3 (p_{j+1} - p_{j-1}) / h
+            a[r, r] = 4.0
+            a[r, r + 1] = 1.0
+            if j > 1:
+                a[r, r - 1] = 1.0
+            else:
+                bv[r] -= 1.0  # m_0 = v0 is known
+            bp[r, j + 1] += 3.0 / h
+            bp[r, j - 1] -= 3.0 / h
+        else:  # natural end: m_{n-1} + 2 m_n = 3 (p_n - p_{n-1}) / h
+            a[r, r], a[r, r - 1] = 2.0, 1.0
+            bp[r, j] += 3.0 / h
+            bp[r, j - 1] -= 3.0 / h
+    inv = np.linalg.inv(a)
+    slope_p = np.vstack([np.zeros(n + 1), inv @ bp])  # (n+1, n+1): all knot slopes from p ...
+    slope_v = np.concatenate([[1.0], inv @ bv])  # ... and from v0
+    t = np.arange(K + 1) * DT_S
+    seg = np.minimum((t / h + 1e-9).astype(int), n - 1)
+    u = (t - seg * h) / h
+    basis = (  # Hermite basis (value, derivative, second derivative) w.r.t. t: p_s, m_s, p_s+1, m_s+1
+        (2 * u**3 - 3 * u**2 + 1, h * (u**3 - 2 * u**2 + u), -2 * u**3 + 3 * u**2, h * (u**3 - u**2)),
+        ((6 * u**2 - 6 * u) / h, 3 * u**2 - 4 * u + 1, (-6 * u**2 + 6 * u) / h, 3 * u**2 - 2 * u),
+        ((12 * u - 6) / h**2, (6 * u - 4) / h, (-12 * u + 6) / h**2, (6 * u - 2) / h),
+    )
+    ops = []
+    for b00, b10, b01, b11 in basis:
+        lp = np.zeros((K + 1, n + 1))
+        lv = np.zeros(K + 1)
+        rows = np.arange(K + 1)
+        lp[rows, seg] += b00
+        lp[rows, seg + 1] += b01
+        lp += b10[:, None] * slope_p[seg] + b11[:, None] * slope_p[seg + 1]
+        lv += b10 * slope_v[seg] + b11 * slope_v[seg + 1]
+        ops.append((lp, lv))
+    return tuple(ops)
+
+
+@dataclass
+class TrackedPlans:
+    """Plans tracked at 0.1 s, ego frame at t, steps 0 ... K (t ... t + 3 s)."""
+
+    pose: FloatArray  # (S, K+1, 3) x, y, yaw
+    speed: FloatArray  # (S, K+1) [m/s]
+    lon_accel: FloatArray  # (S, K+1) [m/s^2] along the heading
+    lat_accel: FloatArray  # (S, K+1) [m/s^2] to the left
+
+
+def track_waypoints(waypoints: FloatArray, v0: FloatArray, heading_min_speed_mps: float = 0.5) -> TrackedPlans:
+    """Track (S, 6, 2) waypoints at 0.1 s from the ego's state at t (origin, heading +x, speed ``v0``)."""
+    wp = np.asarray(waypoints, dtype=np.float64)
+    knots = np.concatenate([np.zeros((wp.shape[0], 1, 2)), wp], axis=1)  # (S, 7, 2)
+    v0v = np.stack([np.asarray(v0, dtype=np.float64), np.zeros(wp.shape[0])], axis=-1)  # (S, 2)
+    (lp, lv), (dp, dv), (ep, ev) = _spline_operators()
+    pos = np.einsum("kj,sjd->skd", lp, knots) + lv[None, :, None] * v0v[:, None]
+    vel = np.einsum("kj,sjd->skd", dp, knots) + dv[None, :, None] * v0v[:, None]
+    acc = np.einsum("kj,sjd->skd", ep, knots) + ev[None, :, None] * v0v[:, None]
+    speed = np.hypot(vel[..., 0], vel[..., 1])
+    raw = np.arctan2(vel[..., 1], vel[..., 0])
+    moving = speed >= heading_min_speed_mps
+    steps = np.arange(K + 1)
+    last = np.maximum.accumulate(np.where(moving, steps[None], -1), axis=1)
+    yaw = np.where(last >= 0, np.take_along_axis(raw, np.maximum(last, 0), axis=1), 0.0)
+    c, s = np.cos(yaw), np.sin(yaw)
+    lon = acc[..., 0] * c + acc[..., 1] * s
+    lat = -acc[..., 0] * s + acc[..., 1] * c
+    return TrackedPlans(np.concatenate([pos, yaw[..., None]], axis=-1), speed, lon, lat)
+
+
+# ----------------------------------------------------------------------------------------------
+# What a record contributes (prepared once per record)
+
+
+@dataclass
+class SafetyRecord:
+    """One record's actors and references for the contact test, ego frame at t."""
+
+    ego_size: FloatArray  # (2,) [m] l, w as the record stores them
+    margin_m: float  # labels.safety.margin_m
+    reactive: bool  # labels.safety.reactive == "idm"
+    v0: float  # [m/s] ego speed at t
+    actors: FloatArray  # (N, K+1, 3) state at t, then the log replay (NaN before an actor appears)
+    actor_speed: FloatArray  # (N, K+1) logged speeds of followers (NaN for the others)
+    sizes: FloatArray  # (N, 2)
+    follower: BoolArray  # (N,)
+    static: BoolArray  # (N,)
+    agent: BoolArray  # (N,) a road user (not a static object)
+    ids: npt.NDArray[np.int64]  # (N,)
+    bbox: FloatArray  # (N, 4) x_min, y_min, x_max, y_max of each actor's log replay after t (inf: never seen)
+    reach: FloatArray  # (N,) [m] half the diagonal of each actor's box
+    expert_path: FloatArray  # (K+1, 2) the recorded path from the origin (progress reference)
+    accident: bool  # an accident scene's window
+    ref_contact_step: int  # first contact step (0 = t + 0.1 s) of the reference leaf, -1 none
+    ref_impact_speed: float  # [m/s] its ego speed at that step (NaN without contact)
+
+
+def prepare_safety(record: Mapping[str, Any], cfg: SafetyConfig) -> SafetyRecord:
+    """The contact-test inputs of a record (built by ``labeller=rollout``), as
+    :func:`ccot.labels.rollout.record_rollouts` reads them.
+
+    Raises:
+        KeyError: the record lacks the rollout blocks (an older ccot or ``labeller=cv_ttc``).
+    """
+    labels = record["labels"]
+    safety = labels["safety"]
+    if safety.get("mode") != "rollout":
+        raise KeyError(f"labels.safety.mode is {safety.get('mode')!r}: safety scores need records of labeller=rollout")
+    counted = [a for a in labels["actors_future"] if a.get("counted", True)]
+    n = len(counted)
+    nan4 = [np.nan] * 4
+    actors = np.empty((n, K + 1, 3))
+    speed = np.full((n, K + 1), np.nan)
+    if n:
+        actors[:, 1:] = np.array([a["rollout"] for a in counted], dtype=np.float64).reshape(n, K, 3)
+        state = np.array([a.get("state_t") or nan4 for a in counted], dtype=np.float64).reshape(n, 4)
+        actors[:, 0] = state[:, :3]
+        speed[:, 0] = state[:, 3]
+        for j, a in enumerate(counted):
+            if a.get("follower"):
+                speed[j] = a["speeds"]
+    follower = np.array([bool(a.get("follower")) for a in counted], dtype=bool)
+    static = np.array([bool(a.get("is_static")) for a in counted], dtype=bool)
+    agent = np.array([a.get("category") in AGENT_CLASSES for a in counted], dtype=bool) & ~static
+    sizes = np.array([a["size_m"][:2] for a in counted], dtype=np.float64).reshape(n, 2)
+    xy = np.round(actors[:, 1:, :2], ROUND_DECIMALS)
+    seen = ~np.isnan(xy)
+    bbox = np.concatenate([np.where(seen, xy, np.inf).min(axis=1), np.where(seen, xy, -np.inf).max(axis=1)], axis=1)
+    expert = np.concatenate([np.zeros((1, 2)), np.asarray(labels["expert_rollout"], dtype=np.float64)[:, :2]])
+    leaf = next(lf for lf in labels["leaves"] if (lf["short"], lf["long"]) == tuple(cfg.reference_leaf))
+    ref_step, ref_speed = -1, float("nan")
+    if not leaf["safe"] and leaf.get("min_ttc_s") is not None:
+        ref_step = int(round(float(leaf["min_ttc_s"]) / DT_S)) - 1
+        roll = np.concatenate([np.zeros((1, 3)), np.asarray(leaf["rollout"], dtype=np.float64)])
+        ref_speed = float(np.hypot(*(roll[ref_step + 1, :2] - roll[ref_step, :2])) / DT_S)
+    return SafetyRecord(
+        ego_size=np.asarray(labels["ego_size_m"][:2], dtype=np.float64), margin_m=float(safety["margin_m"]),
+        reactive=safety.get("reactive") == "idm", v0=float(labels["ego_speed_mps"] or 0.0), actors=actors,
+        actor_speed=speed, sizes=sizes, follower=follower, static=static, agent=agent,
+        ids=np.array([int(a["id"]) for a in counted], dtype=np.int64), bbox=bbox,
+        reach=np.hypot(sizes[:, 0], sizes[:, 1]) / 2, expert_path=expert,
+        accident=bool(record.get("collision_scene")), ref_contact_step=ref_step, ref_impact_speed=ref_speed)
+
+
+# ----------------------------------------------------------------------------------------------
+# The contact test, over (sample, actor) pairs that can come near
+
+
+@dataclass
+class PlanContacts:
+    """Contacts of S tracked plans with their records' actors, steps 1 ... K (t + 0.1 ... t + 3 s).
+
+    Only (sample, actor) *pairs* that can come near the plan are kept (an actor whose log replay
+    stays farther than both boxes' reach plus the TTC look-ahead from the plan's bounding box
+    cannot touch it, and followers always take part), as ``rollout_outcomes`` keeps its "relevant"
+    actors; pair arrays are flat, ``pair_s`` / ``pair_n`` index sample and actor.
+    """
+
+    ego: FloatArray  # (S, K, 3) rounded ego poses
+    ego_boxes: FloatArray  # (S, K, 5) grown by each record's margin
+    speed: FloatArray  # (S, K) [m/s] ego speed over the step ending at each pose
+    pair_s: npt.NDArray[np.int64]  # (P,)
+    pair_n: npt.NDArray[np.int64]  # (P,)
+    poses: FloatArray  # (P, K, 3) rounded actor poses, followers as they react (NaN: absent)
+    boxes: FloatArray  # (P, K, 5)
+    start: FloatArray  # (P, 3) actor pose at t (NaN: absent)
+    hit: BoolArray  # (P, K) grown ego box overlaps the actor box
+    first_step: npt.NDArray[np.int64]  # (S,) first step in contact, -1 none
+    first_actor: npt.NDArray[np.int64]  # (S,) actor index touched first (lowest index at that step), -1 none
+
+
+def _ego_paths(ego_xy: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray, FloatArray]:
+    """Per sample, the path an ego trajectory runs along, as :func:`ccot.labels.rollout.record_rollouts`
+    builds it: its own points with repeated ones dropped (a point when it never moves, extended 1 m
+    along +x), padded far away; their cumulative arc lengths (padded with inf); and the arc length of
+    every trajectory point."""
+    s_count, k1 = ego_xy.shape[:2]
+    step = np.hypot(*np.moveaxis(np.diff(ego_xy, axis=1), -1, 0))  # (S, K)
+    arc = np.concatenate([np.zeros((s_count, 1)), np.cumsum(step, axis=1)], axis=1)
+    keep = np.concatenate([np.ones((s_count, 1), dtype=bool), step > 1e-6], axis=1)
+    order = np.argsort(~keep, axis=1, kind="stable")  # kept points first, in order
+    n_keep = keep.sum(axis=1)
+    verts = np.take_along_axis(ego_xy, order[..., None], axis=1)
+    single = n_keep < 2
+    if single.any():
+        verts[single, 1] = verts[single, 0] + np.array([1.0, 0.0])
+        n_keep = np.where(single, 2, n_keep)
+    slot = np.arange(k1)[None]
+    verts = np.where((slot < n_keep[:, None])[..., None], verts, 1e9)  # never nearest, never gathered
+    seg = np.hypot(*np.moveaxis(np.diff(verts, axis=1), -1, 0))
+    cum = np.concatenate([np.zeros((s_count, 1)), np.cumsum(seg, axis=1)], axis=1)
+    cum = np.where(slot < n_keep[:, None], cum, np.inf)
+    return verts, n_keep, cum, arc
+
+
+def _react(ego: FloatArray, ego_v: FloatArray, path: FloatArray, speed: FloatArray, half: FloatArray,
+           idm: IDMParams, rule: FollowerRule) -> FloatArray:
+    """IDM followers behind P ego plans (one follower per row): (P, K, 3) poses.
+
+    The same leader model as ``ccot.labels.rollout._react``: the plan's path vertices projected onto
+    the follower's logged path, interpolated by arc length; the ego leads where it lies on that path
+    within ``rule`` and heads the same way.
+    """
+    verts, n_keep, cum, arc = _ego_paths(ego[..., :2])
+    vs, vlat, vtan = project_onto_paths(verts, path[..., :2])  # (P, V)
+    a = arc[:, :-1]  # (P, K)
+    idx = (cum[:, None, :] <= a[..., None]).sum(axis=-1) - 1  # searchsorted(cum, a, "right") - 1
+    idx = np.clip(idx, 0, np.maximum(n_keep - 2, 0)[:, None])
+    v_max = verts.shape[1]
+    j1 = np.minimum(idx + 1, v_max - 1)
+    c0, c1 = np.take_along_axis(cum, idx, 1), np.take_along_axis(cum, j1, 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.clip(np.where(c1 > c0, (a - c0) / (c1 - c0), 0.0), 0.0, 1.0)
+
+    def at(values: FloatArray, k: npt.NDArray[np.int64]) -> FloatArray:
+        return np.take_along_axis(values, k, 1)
+
+    s = at(vs, idx) + frac * (at(vs, j1) - at(vs, idx))
+    lat = at(vlat, idx) + frac * (at(vlat, j1) - at(vlat, idx))
+    tangent = at(vtan, idx) + frac * wrap_angle(at(vtan, j1) - at(vtan, idx))
+    dyaw = wrap_angle(ego[:, :-1, 2] - tangent)
+    with np.errstate(invalid="ignore"):
+        on_path = (np.abs(lat) <= rule.lateral_m) & (np.abs(dyaw) <= np.radians(rule.heading_deg))
+    lead_s = np.where(on_path, s, np.nan)[:, None]  # (P, R=1, K)
+    lead_v = (ego_v[:, :-1] * np.cos(dyaw))[:, None]
+    p_count = ego.shape[0]
+    s_f, _ = follow_leaders(np.zeros((p_count, 1)), speed[:, :1], speed[:, None, :-1], lead_s, np.nan_to_num(lead_v),
+                            half[:, None], idm)
+    xy, yaw = follow_paths(path[..., :2], path[..., 2], s_f)  # (P, 1, K, 2), (P, 1, K)
+    return np.concatenate([xy, yaw[..., None]], axis=-1)[:, 0]
+
+
+def _overlaps(a: FloatArray, b: FloatArray) -> BoolArray:
+    """Box overlap with the bounding-circle pre-test of :func:`ccot.geometry.first_contact_step`."""
+    reach_a = np.hypot(a[..., 3], a[..., 4]) / 2
+    reach_b = np.hypot(b[..., 3], b[..., 4]) / 2
+    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    with np.errstate(invalid="ignore"):
+        near = dx * dx + dy * dy <= (reach_a + reach_b + 1e-6) ** 2  # NaN -> False
+    out = np.zeros(near.shape, dtype=bool)
+    idx = np.nonzero(near)
+    if idx[0].size:
+        out[idx] = boxes_overlap(a[idx], b[idx])
+    return out
+
+
+def _step_speeds(poses: FloatArray, start: FloatArray) -> FloatArray:
+    """(..., K) speed over the step ending at each pose [m/s]: |p_k - p_{k-1}| / dt, p_{-1} = ``start``."""
+    prev = np.concatenate([start[..., None, :2], poses[..., :-1, :2]], axis=-2)
+    d = poses[..., :2] - prev
+    return np.hypot(d[..., 0], d[..., 1]) / DT_S
+
+
+def judge_plans(records: Sequence[SafetyRecord], pose: FloatArray, speed: FloatArray, idm: IDMParams,
+                rule: FollowerRule, lookahead_s: float = 0.0) -> PlanContacts:
+    """The labeller's contact test of S plans (``pose`` (S, K+1, 3) from t, ``speed`` (S, K+1)),
+    sample s against ``records[s]``; pairs are kept within ``lookahead_s`` at the plan's top speed
+    (the TTC term's look-ahead) beyond the contact reach. See the module docstring."""
+    s_count = len(records)
+    rnd = ROUND_DECIMALS
+    ego_r = np.round(pose[:, 1:], rnd)
+    ego_size = np.stack([r.ego_size for r in records]) if s_count else np.zeros((0, 2))
+    margin = np.array([r.margin_m for r in records])
+    ego_boxes = np.concatenate([ego_r, np.broadcast_to((ego_size + 2.0 * margin[:, None])[:, None], (s_count, K, 2))], -1)
+    v_ego = _step_speeds(ego_r, np.zeros((s_count, 3)))
+    lo, hi = ego_r[..., :2].min(axis=1), ego_r[..., :2].max(axis=1)
+    reach = np.hypot(ego_boxes[:, 0, 3], ego_boxes[:, 0, 4]) / 2 + v_ego.max(axis=1, initial=0.0) * lookahead_s
+    counts = np.array([r.ids.size for r in records], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    if counts.sum():
+        used = [r for r in records if r.ids.size]
+        flat = {name: np.concatenate([getattr(r, name) for r in used])
+                for name in ("actors", "sizes", "bbox", "reach", "follower", "actor_speed")}
+        rec_of = np.repeat(np.arange(s_count), counts)
+        m = reach[rec_of] + flat["reach"]
+        bb = flat["bbox"]
+        near = ((bb[:, 2] >= lo[rec_of, 0] - m) & (bb[:, 0] <= hi[rec_of, 0] + m)
+                & (bb[:, 3] >= lo[rec_of, 1] - m) & (bb[:, 1] <= hi[rec_of, 1] + m))
+        reactive = np.array([r.reactive for r in records], dtype=bool)[rec_of] & flat["follower"]
+        q = np.flatnonzero(near | reactive)  # followers always take part
+        ps = rec_of[q]
+        pn = q - offsets[ps]
+        raw, sizes, react, fspeed = flat["actors"][q], flat["sizes"][q], reactive[q], flat["actor_speed"][q]
+    else:
+        ps = pn = np.zeros(0, dtype=np.int64)
+        raw, sizes, react, fspeed = np.zeros((0, K + 1, 3)), np.zeros((0, 2)), np.zeros(0, dtype=bool), np.zeros((0, K + 1))
+    p_count = ps.size
+    poses = np.round(raw[:, 1:], rnd)
+    if react.any():
+        f = np.flatnonzero(react)
+        half = (ego_size[ps[f], 0] + sizes[f, 0]) / 2
+        poses[f] = np.round(_react(pose[ps[f]], speed[ps[f]], raw[f], fspeed[f], half, idm, rule), rnd)
+    boxes = np.concatenate([poses, np.broadcast_to(sizes[:, None], (p_count, K, 2))], axis=-1)
+    hit = _overlaps(ego_boxes[ps], boxes)  # (P, K)
+    first = np.full(s_count, -1, dtype=np.int64)
+    first_actor = np.full(s_count, -1, dtype=np.int64)
+    touched = hit.any(axis=1)
+    if touched.any():
+        step = np.argmax(hit, axis=1)
+        t = np.flatnonzero(touched)
+        # Per sample: the earliest step, then the lowest actor index touching at it.
+        order = np.lexsort((pn[t], step[t], ps[t]))
+        t = t[order]
+        lead = np.concatenate([[True], ps[t][1:] != ps[t][:-1]])
+        first[ps[t][lead]] = step[t][lead]
+        first_actor[ps[t][lead]] = pn[t][lead]
+    return PlanContacts(ego_r, ego_boxes, v_ego, ps, pn, poses, boxes, raw[:, 0], hit, first, first_actor)
+
+
+# ----------------------------------------------------------------------------------------------
+# Scores
+
+
+def mitigation_scores(records: Sequence[SafetyRecord], c: PlanContacts) -> tuple[FloatArray, FloatArray]:
+    """(S,) NeuroNCAP-style score (NaN where undefined) and (S,) the plan's impact speed (NaN: none)."""
+    rows = np.arange(len(records))
+    v_imp = np.where(c.first_step >= 0, c.speed[rows, np.maximum(c.first_step, 0)], np.nan)
+    v_ref = np.array([r.ref_impact_speed for r in records])
+    defined = np.array([r.accident for r in records], dtype=bool) & np.isfinite(v_ref) & (v_ref > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        score = np.where(c.first_step < 0, 5.0, 4.0 * np.maximum(0.0, 1.0 - v_imp / v_ref))
+    return np.where(defined, score, np.nan), v_imp
+
+
+def _at_fault_nc(records: Sequence[SafetyRecord], c: PlanContacts, p: PDMConfig) -> FloatArray:
+    """(S,) nuPlan's no-at-fault-collision term, each actor classified at its first contact.
+
+    At fault: the actor is stopped (or a static prop), or the ego's front edge touches it (a front
+    collision). Not at fault: the ego is stopped, the actor hits it from behind, or a lateral
+    contact (nuPlan counts those only for an ego straddling lanes or off-road: no map here).
+    """
+    out = np.ones(c.ego.shape[0])
+    t = np.flatnonzero(c.hit.any(axis=1))
+    if not t.size:
+        return out
+    step = np.argmax(c.hit[t], axis=1)
+    s_i, n_i = c.pair_s[t], c.pair_n[t]
+    ego = c.ego[s_i, step]  # (T, 3)
+    box = c.ego_boxes[s_i, step]
+    act = c.boxes[t, step]
+    v_ego = c.speed[s_i, step]
+    v_act = _step_speeds(c.poses[t], c.start[t])[np.arange(t.size), step]
+    static = np.array([records[s].static[n] for s, n in zip(s_i.tolist(), n_i.tolist(), strict=True)], dtype=bool)
+    agent = np.array([records[s].agent[n] for s, n in zip(s_i.tolist(), n_i.tolist(), strict=True)], dtype=bool)
+    bearing = wrap_angle(np.arctan2(act[:, 1] - ego[:, 1], act[:, 0] - ego[:, 0]) - ego[:, 2])
+    behind = np.abs(bearing) > np.radians(p.behind_angle_deg)
+    half_l = box[:, 3] / 2
+    front_edge = np.stack([box[:, 0] + half_l * np.cos(box[:, 2]), box[:, 1] + half_l * np.sin(box[:, 2]),
+                           box[:, 2], np.zeros_like(half_l), box[:, 4]], axis=-1)
+    front = boxes_overlap(front_edge, act)
+    with np.errstate(invalid="ignore"):
+        track_stopped = static | (v_act <= p.stopped_speed_mps)
+    at_fault = (v_ego > p.stopped_speed_mps) & (track_stopped | (~behind & front))
+    value = np.where(static | ~agent, p.static_object_nc, 0.0)
+    np.minimum.at(out, s_i[at_fault], value[at_fault])
+    return out
+
+
+def _ttc(c: PlanContacts, p: PDMConfig) -> FloatArray:
+    """(S,) 1 unless the ego box, moved on at its current speed and heading by 0, 0.3, 0.6, 0.9 s
+    (``ttc_step_s`` up to ``ttc_horizon_s``), meets an actor at that later step that is not behind it
+    (ahead of it with ``ttc_agents=ahead``): NAVSIM's TTC term. An actor met behind the ego is ignored
+    from the next step on; look-aheads beyond the horizon are not tested."""
+    s_count = c.ego.shape[0]
+    out = np.ones(s_count)
+    if not c.pair_s.size:
+        return out
+    stride = max(int(round(p.ttc_step_s / DT_S)), 1)
+    deltas = np.arange(0, int(round(p.ttc_horizon_s / DT_S)) + 1, stride)
+    # Pre-test (exact): a pair can meet only if, at some step, ego and actor centres are within both
+    # reaches plus what the projection and the actor move during the look-ahead.
+    ego_xy = c.ego[c.pair_s, :, :2]
+    gap = np.hypot(c.poses[..., 0] - ego_xy[..., 0], c.poses[..., 1] - ego_xy[..., 1])  # (P, K), NaN absent
+    a_speed = np.nan_to_num(_step_speeds(c.poses, c.start), nan=0.0)
+    reach = (np.hypot(c.ego_boxes[c.pair_s, 0, 3], c.ego_boxes[c.pair_s, 0, 4])
+             + np.hypot(c.boxes[:, 0, 3], c.boxes[:, 0, 4])) / 2
+    bound = reach + (c.speed[c.pair_s].max(axis=1) + a_speed.max(axis=1)) * (deltas[-1] + 1) * DT_S + 1e-6
+    with np.errstate(invalid="ignore"):
+        keep = np.flatnonzero((gap <= bound[:, None]).any(axis=1))
+    if not keep.size:
+        return out
+    ps = c.pair_s[keep]
+    boxes = c.boxes[keep]  # (P, K, 5)
+    p_count = keep.size
+    j = np.arange(K)[:, None] + deltas[None]  # (K, D) the later step each look-ahead meets
+    valid = j < K
+    jc = np.minimum(j, K - 1)
+    eb = c.ego_boxes[ps]  # (P, K, 5)
+    shift = c.speed[ps][..., None] * (deltas * DT_S)[None, None]  # (P, K, D)
+    px = eb[..., 0:1] + shift * np.cos(eb[..., 2:3])
+    py = eb[..., 1:2] + shift * np.sin(eb[..., 2:3])
+    ax, ay = boxes[:, jc, 0], boxes[:, jc, 1]  # (P, K, D)
+    reach_ea = (np.hypot(eb[..., 3], eb[..., 4]) / 2)[..., None] + (np.hypot(boxes[:, 0, 3], boxes[:, 0, 4]) / 2)[:, None, None]
+    with np.errstate(invalid="ignore"):
+        close = ((ax - px) ** 2 + (ay - py) ** 2 <= (reach_ea + 1e-6) ** 2) & valid[None]
+    pi, ki, di = np.nonzero(close)
+    if not pi.size:
+        return out
+    proj = np.stack([px[pi, ki, di], py[pi, ki, di], eb[pi, ki, 2], eb[pi, ki, 3], eb[pi, ki, 4]], axis=-1)
+    a = boxes[pi, jc[ki, di]]
+    hit = boxes_overlap(proj, a)
+    ego = c.ego[ps[pi], ki]
+    bearing = wrap_angle(np.arctan2(a[:, 1] - ego[:, 1], a[:, 0] - ego[:, 0]) - ego[:, 2])
+    if p.ttc_agents == "ahead":
+        counts = np.abs(bearing) < np.radians(p.ahead_angle_deg)
+    else:
+        counts = np.abs(bearing) <= np.radians(p.behind_angle_deg)
+    moving = c.speed[ps[pi], ki] >= p.ttc_min_ego_speed_mps
+    bad = np.zeros((p_count, K), dtype=bool)
+    behind = np.zeros((p_count, K), dtype=bool)
+    sel = hit & moving
+    bad[pi[sel & counts], ki[sel & counts]] = True
+    behind[pi[sel & ~counts], ki[sel & ~counts]] = True
+    ignored = np.concatenate([np.zeros((p_count, 1), dtype=bool), np.cumsum(behind, axis=1)[:, :-1] > 0], axis=1)
+    violates = (bad & ~ignored).any(axis=1)
+    np.minimum.at(out, ps[violates], 0.0)
+    return out
+
+
+def _progress(records: Sequence[SafetyRecord], c: PlanContacts) -> tuple[FloatArray, FloatArray]:
+    """(S,) progress [m] of the plan's end point along the recorded path, and (S,) the expert's."""
+    paths = np.stack([r.expert_path for r in records])  # (S, K+1, 2)
+    length = np.hypot(*np.moveaxis(np.diff(paths, axis=1), -1, 0)).sum(axis=1)
+    flat = length < 1e-3  # the expert never moves: progress straight ahead
+    if flat.any():
+        paths[flat] = np.linspace([0.0, 0.0], [1.0, 0.0], K + 1)[None]
+    pts = np.stack([c.ego[:, -1, :2], paths[:, -1]], axis=1)  # (S, 2, 2)
+    s, _, _ = project_onto_paths(pts, paths)
+    s = np.nan_to_num(s, nan=0.0)
+    return np.maximum(s[:, 0], 0.0), np.where(flat, 0.0, np.maximum(s[:, 1], 0.0))
+
+
+def _savgol(y: FloatArray, window: int, order: int, deriv: int = 0) -> FloatArray:
+    from scipy.signal import savgol_filter
+
+    return savgol_filter(y, window_length=min(window, y.shape[-1]), polyorder=order, deriv=deriv, delta=DT_S, axis=-1)
+
+
+def comfort(plans: TrackedPlans, b: ComfortBounds) -> BoolArray:
+    """(S,) whether a tracked plan stays inside nuPlan's comfort bounds, each quantity filtered as NAVSIM's
+    ``ego_is_comfortable`` does (Savitzky-Golay: accelerations over the whole horizon, jerk from
+    8-sample-smoothed accelerations, yaw rate and acceleration over 5 samples), bounds exclusive."""
+    n = plans.speed.shape[1]
+    lon = np.round(_savgol(plans.lon_accel, n, 2), 8)
+    lat = np.round(_savgol(plans.lat_accel, n, 2), 8)
+    mag = np.hypot(plans.lon_accel, plans.lat_accel)
+    jerk = np.round(_savgol(np.round(_savgol(mag, 8, 2), 8), n, 2, deriv=1), 8)
+    lon_jerk = np.round(_savgol(np.round(_savgol(plans.lon_accel, 8, 2), 8), n, 2, deriv=1), 8)
+    yaw = np.unwrap(plans.pose[..., 2], axis=-1)
+    yaw_rate = np.round(_savgol(yaw, 5, 2, deriv=1), 8)
+    yaw_acc = np.round(_savgol(yaw, 5, 3, deriv=2), 8)
+
+    def inside(x: FloatArray, lo: float, hi: float) -> BoolArray:
+        return ((x > lo) & (x < hi)).all(axis=-1)
+
+    return (inside(lon, b.min_lon_accel_mps2, b.max_lon_accel_mps2)
+            & inside(lat, -b.max_abs_lat_accel_mps2, b.max_abs_lat_accel_mps2)
+            & inside(jerk, -b.max_abs_jerk_mps3, b.max_abs_jerk_mps3)
+            & inside(lon_jerk, -b.max_abs_lon_jerk_mps3, b.max_abs_lon_jerk_mps3)
+            & inside(yaw_rate, -b.max_abs_yaw_rate_rps, b.max_abs_yaw_rate_rps)
+            & inside(yaw_acc, -b.max_abs_yaw_accel_rps2, b.max_abs_yaw_accel_rps2))
+
+
+SCORE_KEYS = ("plan_contact", "mitigation", "pdm_nc", "pdm_ttc", "pdm_ep", "pdm_comfort", "pdm_score_no_dac")
+
+
+def safety_scores(records: Sequence[SafetyRecord], waypoints: FloatArray, parsed: BoolArray, cfg: SafetyConfig,
+                  idm: IDMParams, rule: FollowerRule) -> dict[str, FloatArray]:
+    """Every safety score of S plans (``waypoints`` (S, 6, 2); ``parsed`` False: unreadable, scored 0).
+
+    Returns:
+        ``{key: (S,) array}``: the :data:`SCORE_KEYS` (NaN where undefined), ``plan_contact_s``
+        (first contact time, NaN none), ``plan_contact_actor_id``, ``impact_speed_mps``,
+        ``ref_impact_speed_mps``, ``plan_progress_m``, ``expert_progress_m``.
+    """
+    out: dict[str, list[FloatArray]] = {}
+    for start in range(0, len(records), CHUNK):
+        part = _scores_chunk(records[start:start + CHUNK], waypoints[start:start + CHUNK], parsed[start:start + CHUNK],
+                             cfg, idm, rule)
+        for key, v in part.items():
+            out.setdefault(key, []).append(v)
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def _scores_chunk(records: Sequence[SafetyRecord], waypoints: FloatArray, parsed: BoolArray, cfg: SafetyConfig,
+                  idm: IDMParams, rule: FollowerRule) -> dict[str, FloatArray]:
+    p = cfg.pdm
+    v0 = np.array([r.v0 for r in records])
+    plans = track_waypoints(waypoints, v0, cfg.heading_min_speed_mps)
+    c = judge_plans(records, plans.pose, plans.speed, idm, rule, lookahead_s=p.ttc_horizon_s)
+    mitigation, v_imp = mitigation_scores(records, c)
+    nc = _at_fault_nc(records, c, p)
+    ttc = _ttc(c, p)
+    prog, prog_ref = _progress(records, c)
+    ref = np.maximum(prog * (nc > 0), prog_ref)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ep = np.where(ref > p.progress_threshold_m, prog * (nc > 0) / ref, (nc > 0).astype(np.float64))
+    comf = comfort(plans, p.comfort).astype(np.float64)
+    wsum = p.weight_ttc + p.weight_progress + p.weight_comfort
+    pdms = nc * (p.weight_ttc * ttc + p.weight_progress * ep + p.weight_comfort * comf) / wsum
+    ids = np.array([r.ids[a] if a >= 0 else -1 for r, a in zip(records, c.first_actor.tolist(), strict=True)],
+                   dtype=np.float64)
+    bad = ~parsed
+    res = {
+        "plan_contact": (c.first_step >= 0).astype(np.float64),
+        "mitigation": mitigation, "pdm_nc": nc, "pdm_ttc": ttc, "pdm_ep": ep, "pdm_comfort": comf,
+        "pdm_score_no_dac": pdms,
+        "plan_contact_s": np.where(c.first_step >= 0, (c.first_step + 1) * DT_S, np.nan),
+        "plan_contact_actor_id": np.where(ids >= 0, ids, np.nan),
+        "impact_speed_mps": v_imp,
+        "ref_impact_speed_mps": np.array([r.ref_impact_speed for r in records]),
+        "plan_progress_m": prog, "expert_progress_m": prog_ref,
+    }
+    # An unreadable trajectory is wrong in every safety score (it is no plan): contact, no mitigation, PDM 0.
+    res["plan_contact"] = np.where(bad, 1.0, res["plan_contact"])
+    res["mitigation"] = np.where(bad & np.isfinite(mitigation), 0.0, mitigation)
+    for key in ("pdm_nc", "pdm_ttc", "pdm_ep", "pdm_comfort", "pdm_score_no_dac"):
+        res[key] = np.where(bad, 0.0, res[key])
+    for key in ("plan_contact_s", "plan_contact_actor_id", "impact_speed_mps", "plan_progress_m"):
+        res[key] = np.where(bad, np.nan, res[key])
+    return res
+
+
+def leaf_index(short: str, long: str) -> int:
+    return LEAF_ORDER.index((short, long))
