@@ -3,7 +3,7 @@
 #   ccot eval dataset=outputs/dataset model_path=Qwen/Qwen2.5-VL-7B-Instruct out_dir=outputs/eval/qwen_zeroshot
 #   ccot eval dataset=outputs/dataset generations=outputs/eval/full/generations.jsonl   # score only
 defaults:
-  - eval/metrics@metrics: default
+  - eval/metrics: default      # metric protocol: default | vad | stp3 (docs/evaluation.md)
   - eval/family@family: qwen    # prompt adaptation per model family: qwen | llava | llama | internvl | deepseek
   - _self_
 
@@ -30,6 +30,8 @@ vllm:
   max_model_len: 32768
   gpu_memory_utilization: 0.9
   tensor_parallel_size: 1
+seed: null            # seed of the run scored, for the protocol card (null: the adapter's training seed, if any)
+teacher_forcing: false  # also generate each C-CoT stage after the true earlier stages and score it (needs a model)
 print_summary: true
 
 metrics:

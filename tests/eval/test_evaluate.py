@@ -1,4 +1,4 @@
-"""ccot eval: scoring an existing generations file (no model) and the resumable generations file."""
+"""ccot eval: scoring a generations file (no model), the generations file's faults, the stamp, the printout."""
 
 from __future__ import annotations
 
@@ -8,32 +8,59 @@ import pytest
 
 from ccot.config import compose
 from ccot.eval.evaluate import format_summary, run
-from ccot.eval.io import append_generations, read_generations, read_jsonl
+from ccot.eval.io import (
+    append_generations,
+    claim_generations,
+    generation_stamp,
+    read_generations,
+    read_generations_file,
+    read_jsonl,
+    read_stamp,
+)
 from ccot.labels.prompt import answer_text
 
 
-def _dataset(tmp_path, records):
-    d = tmp_path / "data"
-    d.mkdir()
-    (d / "val.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
-    return d
-
-
-def test_score_only_writes_per_sample_and_summary(records, tmp_path, capsys):
-    data = _dataset(tmp_path, records)
+def test_score_only_writes_per_sample_summary_and_scene_stats(records, dataset, tmp_path, capsys):
     gen = tmp_path / "run" / "generations.jsonl"
-    append_generations(gen, [{"id": r["id"], "text": answer_text(r, "wo_cot")} for r in records[:3]])
-    cfg = compose("eval", [f"dataset={data}", f"generations={gen}", "variant=wo_cot"])
+    append_generations(gen, [{"id": r["id"], "text": answer_text(r, "wo_cot")} for r in records[:4]])
+    cfg = compose("eval", [f"dataset={dataset}", f"generations={gen}", "variant=wo_cot"])
     assert run(cfg) == 0
     rows = read_jsonl(tmp_path / "run" / "per_sample.jsonl")
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
-    assert len(rows) == 4 and summary["n_missing_generations"] == 1
+    assert len(rows) == 5 and summary["n_missing_generations"] == 1
     assert summary["variant"] == "wo_cot" and summary["run"]["mode"] == "score-only"
     m = summary["subsets"]["mixed"]
-    assert m["language_acc"] is None and m["parse_failure_rate"] == 0.25
-    assert {"l2_avg@1s", "l2_at@3s", "coll_any@3s", "coll_step@3s", "coll_mean@3s"} <= set(m)
+    assert m["language_acc"] is None and m["parse_failure_rate"] == pytest.approx(0.2)
+    assert {"l2_avg@1s", "l2_at@3s", "coll_any@3s", "coll_step@3s", "coll_mean@3s", "mitigation",
+            "pdm_score_no_dac", "ci95"} <= set(m)
+    card = summary["protocol"]
+    assert card["dataset"]["manifest_hash"] and card["dataset"]["split"] == "val" and card["preset"] == "default"
+    assert (tmp_path / "run" / "scene_stats.json").is_file()
     out = capsys.readouterr().out
-    assert "L2 avg@3s" in out and "N/A" in out and "extrapolated at constant velocity" in out
+    assert "L2 avg@3s" in out and "N/A" in out and "extrapolated at constant velocity" in out and "Protocol (default" in out
+
+
+def test_peer_preset_from_the_command_line(records, dataset, tmp_path):
+    gen = tmp_path / "g.jsonl"
+    append_generations(gen, [{"id": r["id"], "text": answer_text(r, "full")} for r in records])
+    assert run(compose("eval", [f"dataset={dataset}", f"generations={gen}", "eval/metrics=vad", "print_summary=false"])) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["protocol"]["preset"] == "vad" and s["metrics_config"]["collision"]["box_offset_m"] == 0.5
+    assert "0.5 m ahead" in s["protocol"]["collision"]["box_placement"]
+
+
+def test_corrupted_record_is_a_counted_score_error(records, tmp_path):
+    from tests.eval.conftest import write_dataset
+
+    del records[2]["labels"]
+    data = write_dataset(tmp_path / "d", records)
+    gen = tmp_path / "g.jsonl"
+    append_generations(gen, [{"id": r["id"], "text": answer_text(r, "full")} for r in records if "labels" in r])
+    assert run(compose("eval", [f"dataset={data}", f"generations={gen}", "print_summary=false"])) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["n_score_errors"] == 1 and s["subsets"]["mixed"]["n"] == 4
+    rows = read_jsonl(tmp_path / "per_sample.jsonl")
+    assert sum("score_error" in r for r in rows) == 1
 
 
 def test_generations_file_resume_and_truncated_last_line(tmp_path):
@@ -41,7 +68,8 @@ def test_generations_file_resume_and_truncated_last_line(tmp_path):
     append_generations(path, [{"id": "a", "text": "{}"}])
     with path.open("a") as f:
         f.write('{"id": "b", "te')  # interrupted mid-line
-    assert read_generations(path) == {"a": "{}"}
+    g = read_generations_file(path)
+    assert g.texts == {"a": "{}"} and g.interrupted_tail
     append_generations(path, [{"id": "b", "text": "[]"}])  # the resumed run starts a clean line
     assert read_generations(path) == {"a": "{}", "b": "[]"}
     with path.open("a") as f:
@@ -50,13 +78,78 @@ def test_generations_file_resume_and_truncated_last_line(tmp_path):
         read_generations(path)
 
 
-def test_format_summary_marks_na(records):
+def test_valid_last_line_without_newline_is_read(tmp_path):
+    path = tmp_path / "g.jsonl"
+    path.write_text('{"id": "a", "text": "x"}\n{"id": "b", "text": "y"}')  # another tool's file, no final newline
+    g = read_generations_file(path)
+    assert g.texts == {"a": "x", "b": "y"} and g.unterminated_row and not g.interrupted_tail
+    append_generations(path, [{"id": "c", "text": "z"}])  # completed with a newline, not cut
+    assert read_generations(path) == {"a": "x", "b": "y", "c": "z"}
+
+
+def test_last_line_cut_inside_a_utf8_character(tmp_path):
+    path = tmp_path / "g.jsonl"
+    append_generations(path, [{"id": "a", "text": "ok"}])
+    cut = json.dumps({"id": "b", "text": "über"}, ensure_ascii=False).encode()
+    path.write_bytes(path.read_bytes() + cut[: cut.index("ü".encode()) + 1])  # half of the two-byte ü
+    g = read_generations_file(path)
+    assert g.texts == {"a": "ok"} and g.interrupted_tail
+    append_generations(path, [{"id": "b", "text": "über"}])
+    assert read_generations(path) == {"a": "ok", "b": "über"}
+    assert path.read_bytes().decode("utf-8").count("\n") == 2
+
+
+def test_duplicate_ids_are_an_error_naming_both_lines(tmp_path):
+    path = tmp_path / "g.jsonl"
+    path.write_text('{"id": "a", "text": "x"}\n{"id": "b", "text": "y"}\n{"id": "a", "text": "z"}\n')
+    with pytest.raises(ValueError, match=r"g.jsonl:3: duplicate id 'a' \(first at line 1\)"):
+        read_generations(path)
+
+
+def test_stamp_refuses_a_resume_under_another_model(tmp_path):
+    adapter = tmp_path / "adapter"
+    adapter.mkdir()
+    (adapter / "adapter_config.json").write_text('{"r": 8}')
+    (adapter / "adapter_model.safetensors").write_bytes(b"weights-v1")
+    path = tmp_path / "out" / "generations.jsonl"
+    settings = {"max_new_tokens": 64}
+    s1 = generation_stamp(model="base", adapter=str(adapter), variant="full", settings=settings)
+    claim_generations(path, s1)
+    append_generations(path, [{"id": "a", "text": "t"}])
+    claim_generations(path, generation_stamp(model="base", adapter=str(adapter), variant="full", settings=settings))
+    (adapter / "adapter_model.safetensors").write_bytes(b"weights-v2")  # retrained at the same path
+    s2 = generation_stamp(model="base", adapter=str(adapter), variant="full", settings=settings)
+    assert s2["hash"] != s1["hash"]
+    with pytest.raises(ValueError, match="another stamp.*adapter_model.safetensors"):
+        claim_generations(path, s2)
+    with pytest.raises(ValueError, match="another stamp.*variant"):
+        claim_generations(path, generation_stamp(model="base", adapter=str(adapter), variant="wo_cot", settings=settings))
+    assert read_stamp(path)["hash"] == s1["hash"]
+    unstamped = tmp_path / "old" / "generations.jsonl"
+    append_generations(unstamped, [{"id": "a", "text": "t"}])
+    with pytest.raises(ValueError, match="no generations.jsonl.stamp.json"):
+        claim_generations(unstamped, s1)
+
+
+def test_score_only_refuses_a_variant_other_than_the_stamps(records, dataset, tmp_path):
+    gen = tmp_path / "g.jsonl"
+    claim_generations(gen, generation_stamp(model="m", adapter=None, variant="wo_cot", settings={}))
+    append_generations(gen, [{"id": r["id"], "text": answer_text(r, "wo_cot")} for r in records])
+    with pytest.raises(ValueError, match="variant 'wo_cot'"):
+        run(compose("eval", [f"dataset={dataset}", f"generations={gen}", "variant=full"]))
+
+
+def test_format_summary_marks_na_and_prints_intervals(records):
     from ccot.eval.score import score_generations
 
-    _, s = score_generations(records, {r["id"]: answer_text(r, "full") for r in records})
+    normal = [r for r in records if not r["collision_scene"]]
+    for r in normal:
+        r["target"]["risk_estimation"]["level"] = "Safe"
+    _, s = score_generations(normal, {r["id"]: answer_text(r, "full") for r in normal})
     text = format_summary(s)
     line = next(ln for ln in text.splitlines() if ln.startswith("risk recall"))
-    assert line.split()[-3] == "N/A"  # positive subset: no Unsafe truth
+    assert "N/A" in line.split()  # positive subset: no Unsafe truth
+    assert "[" in next(ln for ln in text.splitlines() if ln.startswith("L2 avg@3s"))
 
 
 def test_every_eval_config_composes():
@@ -67,3 +160,5 @@ def test_every_eval_config_composes():
     for fam in ("qwen", "llava", "llama", "internvl", "deepseek"):
         cfg = compose("eval", ["dataset=x", f"eval/family@family={fam}"])
         assert cfg.family.name == fam and cfg.metrics.variant == "full"
+    for preset in ("default", "vad", "stp3"):
+        assert compose("eval", ["dataset=x", f"eval/metrics={preset}"]).metrics.preset == preset

@@ -6,14 +6,18 @@ Generate and score::
     ccot eval dataset=DIR model_path=Qwen/Qwen2.5-VL-7B-Instruct out_dir=OUT     # zero-shot
     ccot eval dataset=DIR model_path=llava-hf/llava-1.5-7b-hf eval/family@family=llava out_dir=OUT
     ccot eval dataset=DIR model_path=MERGED backend=vllm vllm.structured=true out_dir=OUT
+    ccot eval dataset=DIR adapter=... out_dir=OUT teacher_forcing=true     # + stage-wise teacher forcing
 
 Score only (no model is loaded)::
 
-    ccot eval dataset=DIR generations=OUT/generations.jsonl
+    ccot eval dataset=DIR generations=OUT/generations.jsonl [eval/metrics=vad]
 
-Writes ``OUT/generations.jsonl`` (resumable), ``OUT/per_sample.jsonl`` (every field, every
-metric of every record), ``OUT/summary.json`` (positive / negative / mixed, each key naming its
-convention, e.g. ``l2_avg@3s``, ``coll_any@3s``) and prints a compact table.
+Writes ``OUT/generations.jsonl`` (resumable; ``generations.jsonl.stamp.json`` says which model,
+adapter, variant and settings wrote it, and a resume under another stamp is refused),
+``OUT/per_sample.jsonl`` (every field, every metric of every record, full precision),
+``OUT/summary.json`` (positive / negative / mixed and the groups, each number with its 95 %
+interval, the protocol card), ``OUT/scene_stats.json`` (the per-scenario sums behind the intervals)
+and prints a compact table.
 """
 
 from __future__ import annotations
@@ -25,16 +29,25 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from ccot.config import config_hash, to_container
-from ccot.eval.io import load_records, read_generations, write_json, write_jsonl
+from ccot.eval.io import (
+    claim_generations,
+    generation_stamp,
+    load_records,
+    read_generations_file,
+    read_stamp,
+    write_json,
+)
+from ccot.eval.protocol import card_line, labeller_agents, resolve_metrics
 from ccot.eval.score import score_generations
 
 log = logging.getLogger(__name__)
 
-# (label, summary key, kind) rows of the printed table; kind: pct = rate in %, m = metres, n = count.
+# (label, summary key, kind) rows of the printed table; kind: pct = rate in %, m = metres, n = count, s = score.
 SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
     ("n", "n", "n"),
     ("parse failure (no JSON)", "parse_failure_rate", "pct"),
     ("schema invalid", "schema_invalid_rate", "pct"),
+    ("implausible trajectory", "implausible_trajectory_rate", "pct"),
     ("language acc", "language_acc", "pct"),
     ("  stage 1 scene", "language_acc/stage1_scene", "pct"),
     ("  stage 2 critical object", "language_acc/stage2_critical_object", "pct"),
@@ -52,6 +65,13 @@ SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
     ("coll any@3s", "coll_any@3s", "pct"),
     ("coll step@3s", "coll_step@3s", "pct"),
     ("coll mean@3s", "coll_mean@3s", "pct"),
+    ("contact (0.1 s, agents)", "plan_contact_rate", "pct"),
+    ("mitigation (0-5)", "mitigation", "s"),
+    ("PDM w/o DAC", "pdm_score_no_dac", "s"),
+    ("  NC", "pdm_nc", "s"),
+    ("  TTC", "pdm_ttc", "s"),
+    ("  EP", "pdm_ep", "s"),
+    ("  comfort", "pdm_comfort", "s"),
 )
 
 
@@ -62,25 +82,41 @@ def _fmt(value: Any, kind: str) -> str:
         return f"{100.0 * float(value):.1f}%"
     if kind == "m":
         return f"{float(value):.2f} m"
+    if kind == "s":
+        return f"{float(value):.2f}"
     return str(value)
 
 
+def _fmt_ci(ci: Any, kind: str) -> str:
+    if not ci:
+        return ""
+    lo, hi = ci
+    if kind == "pct":
+        return f" [{100 * lo:.1f}, {100 * hi:.1f}]"
+    return f" [{lo:.2f}, {hi:.2f}]"
+
+
 def format_summary(summary: dict[str, Any], title: str | None = None) -> str:
-    """A compact text table of a summary: rows = metrics, columns = positive / negative / mixed."""
+    """A compact text table of a summary: rows = metrics, columns = positive / negative / mixed,
+    the mixed column with its 95 % interval."""
     subsets = summary["subsets"]
     cols = ("positive", "negative", "mixed")
     lines = []
     if title:
         lines.append(title)
     width = max(len(r[0]) for r in SUMMARY_ROWS)
-    lines.append(f"{'metric'.ljust(width)}  " + "  ".join(c.rjust(9) for c in cols))
+    lines.append(f"{'metric'.ljust(width)}  " + "  ".join(c.rjust(9) for c in cols) + "  95 % interval (mixed)")
     for label, key, kind in SUMMARY_ROWS:
         vals = [_fmt(subsets[c].get(key), kind) if subsets[c].get("n") else "-" for c in cols]
         if all(v in ("N/A", "-") for v in vals) and key not in ("language_acc", "risk_acc", "risk_recall"):
             continue
-        lines.append(f"{label.ljust(width)}  " + "  ".join(v.rjust(9) for v in vals))
+        ci = _fmt_ci((subsets["mixed"].get("ci95") or {}).get(key), kind) if kind != "n" else ""
+        lines.append(f"{label.ljust(width)}  " + "  ".join(v.rjust(9) for v in vals) + f"  {ci.strip()}")
     lines.append("L2 'avg' = mean over waypoints <= T, 'at' = error at T; coll 'any' = any step <= T (the paper's Coll.).")
+    if summary.get("n_score_errors"):
+        lines.append(f"{summary['n_score_errors']} records could not be scored (score_error rows; left out of every metric).")
     lines += summary.get("notes", [])
+    lines.append(card_line(summary.get("protocol")))
     return "\n".join(lines)
 
 
@@ -92,15 +128,40 @@ def metrics_cfg_of(cfg: DictConfig) -> dict[str, Any]:
     return m
 
 
+def seeds_of(cfg: DictConfig) -> list[int]:
+    """The seed(s) of the run being scored: ``seed=`` when set, else the training seed in the adapter's ``config.yaml``."""
+    if cfg.get("seed") is not None:
+        return [int(cfg.seed)]
+    adapter = cfg.get("adapter")
+    if adapter and (Path(adapter) / "config.yaml").is_file():
+        seed = OmegaConf.load(Path(adapter) / "config.yaml").get("seed")
+        if seed is not None:
+            return [int(seed)]
+    return []
+
+
 def score_and_write(records: list[dict[str, Any]], generations: dict[str, str], out_dir: str | Path,
-                    mcfg: dict[str, Any], run_info: dict[str, Any] | None = None) -> tuple[list[dict], dict]:
-    """Score and write ``per_sample.jsonl`` + ``summary.json`` under ``out_dir``."""
-    rows, summary = score_generations(records, generations, mcfg)
+                    mcfg: Any, run_info: dict[str, Any] | None = None, *, dataset: str | Path | None = None,
+                    split: str | None = None, seeds: list[int] | None = None, prepared=None) -> tuple[list[dict], dict]:
+    """Score and write ``per_sample.jsonl``, ``summary.json`` and ``scene_stats.json`` under ``out_dir``."""
+    from ccot.eval.io import write_jsonl
+
+    rows, summary = score_generations(records, generations, mcfg, prepared=prepared, dataset=dataset, split=split,
+                                      seeds=seeds, agents=labeller_agents(dataset))
+    scene_stats = summary.pop("_scene_stats")
     summary["run"] = run_info or {}
     out = Path(out_dir)
     write_jsonl(out / "per_sample.jsonl", rows)
     write_json(out / "summary.json", summary)
+    write_json(out / "scene_stats.json", scene_stats)
     return rows, summary
+
+
+def _generation_settings(cfg: DictConfig) -> dict[str, Any]:
+    family = to_container(cfg.family)
+    return {"backend": str(cfg.backend), "family": family, "max_new_tokens": int(cfg.max_new_tokens),
+            "min_pixels": cfg.get("min_pixels"), "max_pixels": cfg.get("max_pixels"), "dtype": str(cfg.dtype),
+            "structured": bool(cfg.vllm.structured) if cfg.backend == "vllm" else False}
 
 
 def run(cfg: DictConfig) -> int:
@@ -108,20 +169,33 @@ def run(cfg: DictConfig) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if cfg.dataset is None or cfg.dataset == "???":
         raise ValueError("ccot eval: set dataset=DIR (a ccot build output) or a records .jsonl file")
+    mcfg = resolve_metrics(metrics_cfg_of(cfg))  # validated once, before any work
     records = load_records(cfg.dataset, cfg.split, cfg.get("limit"))
-    mcfg = metrics_cfg_of(cfg)
+    stamp = None
     if cfg.get("generations"):
         gen_path = Path(cfg.generations)
         if not gen_path.is_file():
             raise FileNotFoundError(f"generations file {gen_path} not found")
         out_dir = Path(cfg.out_dir) if cfg.get("out_dir") else gen_path.parent
-        generations = read_generations(gen_path)
+        gfile = read_generations_file(gen_path)
+        generations = gfile.texts
+        if gfile.interrupted_tail:
+            log.warning("%s: the last line was cut mid-write and is ignored", gen_path)
+        stamp = read_stamp(gen_path)
+        if stamp is not None and stamp.get("variant") not in (None, mcfg.variant):
+            raise ValueError(f"{gen_path} was generated for variant {stamp['variant']!r} (its stamp) but variant="
+                             f"{mcfg.variant} was asked; pass variant={stamp['variant']}")
         mode = "score-only"
     else:
         if not cfg.get("out_dir"):
             raise ValueError("ccot eval: set out_dir=DIR for the generations and scores")
+        if cfg.get("model_path") is None and cfg.get("adapter") is None:
+            raise ValueError("ccot eval: set model_path=ID_OR_PATH, adapter=DIR, or generations=FILE (scoring only)")
         out_dir = Path(cfg.out_dir)
         gen_path = out_dir / "generations.jsonl"
+        stamp = generation_stamp(model=cfg.get("model_path"), adapter=cfg.get("adapter"), variant=mcfg.variant,
+                                 settings=_generation_settings(cfg))
+        claim_generations(gen_path, stamp)
         family = to_container(cfg.family)
         common = dict(model=cfg.get("model_path"), adapter=cfg.get("adapter"), variant=str(cfg.variant), family=family,
                       max_new_tokens=int(cfg.max_new_tokens), min_pixels=cfg.get("min_pixels"), max_pixels=cfg.get("max_pixels"))
@@ -145,6 +219,7 @@ def run(cfg: DictConfig) -> int:
         "dataset": str(cfg.dataset),
         "split": str(cfg.split),
         "generations": str(gen_path),
+        "generations_stamp": stamp,
         "model": cfg.get("model_path"),
         "adapter": cfg.get("adapter"),
         "family": cfg.family.get("name") if "family" in cfg else None,
@@ -154,7 +229,20 @@ def run(cfg: DictConfig) -> int:
         "config_hash": config_hash(cfg),
         "config": OmegaConf.to_container(cfg, resolve=True),
     }
-    _, summary = score_and_write(records, generations, out_dir, mcfg, run_info)
+    seeds = seeds_of(cfg)
+    _, summary = score_and_write(records, generations, out_dir, mcfg, run_info, dataset=cfg.dataset,
+                                 split=str(cfg.split), seeds=seeds)
+    if cfg.get("teacher_forcing"):
+        if mode == "score-only":
+            raise ValueError("ccot eval: teacher_forcing=true needs a model (model_path= / adapter=), not generations=")
+        from ccot.eval.teacher_forcing import run_teacher_forcing
+
+        summary["teacher_forcing"] = run_teacher_forcing(records, out_dir, cfg, mcfg, summary)
+        write_json(out_dir / "summary.json", summary)
     if cfg.get("print_summary", True):
         print(format_summary(summary, f"ccot eval: {len(records)} records, variant {summary['variant']}, {mode} -> {out_dir}"))
+        if summary.get("teacher_forcing"):
+            from ccot.eval.teacher_forcing import format_teacher_forcing
+
+            print(format_teacher_forcing(summary["teacher_forcing"]))
     return 0

@@ -1,14 +1,33 @@
-"""File I/O of the evaluation stage: records in, generations / per-sample rows / summaries out."""
+"""File I/O of the evaluation stage: records in, generations / per-sample rows / summaries out.
+
+Generations files (``generations.jsonl``, one ``{"id", "text"}`` object per line) are read as bytes:
+
+- a last line without a trailing newline is parsed when it is a complete row (a file written by
+  another tool), and counted as an interrupted write otherwise (also when the cut falls inside a
+  UTF-8 character); a resumed run cuts such a tail at the last newline byte before appending;
+- any other line that is not a row is an error naming the file and line; a repeated id is an
+  error naming both lines (never "the last one wins");
+- a sidecar ``<file>.stamp.json`` records which model, adapter, variant and decoding settings
+  wrote the file (:func:`generation_stamp`); resuming under a different stamp is refused.
+
+Per-sample rows are written at full precision (orjson: shortest round-trip floats, NaN as null).
+"""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import orjson
+
 from ccot.jsonl import read_records
+
+STAMP_SUFFIX = ".stamp.json"
 
 
 def load_records(dataset: str | Path, split: str = "val", limit: int | None = None) -> list[dict[str, Any]]:
@@ -29,39 +48,74 @@ def load_records(dataset: str | Path, split: str = "val", limit: int | None = No
     return recs[: int(limit)] if limit else recs
 
 
-def read_generations(path: str | Path) -> dict[str, str]:
-    """``{id: text}`` of a generations JSONL file.
+@dataclass
+class GenerationsFile:
+    """What a generations file holds."""
 
-    Only an unterminated last line (a run interrupted mid-write) is skipped; any other line that is
-    not a ``{"id", "text"}`` object is an error naming the file and line.
+    texts: dict[str, str] = field(default_factory=dict)
+    lines: dict[str, int] = field(default_factory=dict)  # id -> 1-based line number
+    unterminated_row: bool = False  # the last line had no newline but was a complete row (parsed)
+    interrupted_tail: bool = False  # the last line was cut mid-write (ignored; cut off before appending)
+
+
+def _decode_row(raw: bytes, where: str) -> dict[str, Any]:
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{where}: not UTF-8 ({err.reason} at byte {err.start})") from None
+    try:
+        row = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{where}: not a JSON object ({err}); expected {{\"id\": ..., \"text\": ...}}") from None
+    if not isinstance(row, dict) or "id" not in row or "text" not in row:
+        raise ValueError(f"{where}: expected an object with \"id\" and \"text\", got {text[:80]!r}")
+    return row
+
+
+def read_generations_file(path: str | Path) -> GenerationsFile:
+    """Every row of a generations file (an absent file holds none); see the module docstring.
 
     Raises:
-        ValueError: a malformed complete line.
+        ValueError: a malformed complete line, or an id that appears twice (both lines named).
     """
-    out: dict[str, str] = {}
+    out = GenerationsFile()
     p = Path(path)
     if not p.is_file():
         return out
-    text = p.read_text(encoding="utf-8")
-    lines = text.split("\n")
-    complete = lines[:-1]  # the piece after the last newline is empty or an interrupted write
-    for lineno, line in enumerate(complete, start=1):
-        if not line.strip():
-            continue
+    data = p.read_bytes()
+    cut = data.rfind(b"\n") + 1
+    lines = data[:cut].split(b"\n")[:-1]
+    tail = data[cut:]
+    entries: list[tuple[int, dict[str, Any]]] = []
+    for lineno, raw in enumerate(lines, start=1):
+        if raw.strip():
+            entries.append((lineno, _decode_row(raw, f"{p}:{lineno}")))
+    if tail.strip():
         try:
-            row = json.loads(line)
-        except json.JSONDecodeError as err:
-            raise ValueError(f"{p}:{lineno}: not a JSON object ({err}); expected {{\"id\": ..., \"text\": ...}}") from None
-        if not isinstance(row, dict) or "id" not in row or "text" not in row:
-            raise ValueError(f"{p}:{lineno}: expected an object with \"id\" and \"text\", got {line[:80]!r}")
-        out[str(row["id"])] = row["text"]
+            entries.append((len(lines) + 1, _decode_row(tail, f"{p}:{len(lines) + 1}")))
+            out.unterminated_row = True
+        except ValueError:
+            out.interrupted_tail = True  # an interrupted write: ignored, cut off by the next append
+    for lineno, row in entries:
+        gid = str(row["id"])
+        if gid in out.lines:
+            raise ValueError(f"{p}:{lineno}: duplicate id {gid!r} (first at line {out.lines[gid]}); a generations file "
+                             "holds one answer per record")
+        out.lines[gid] = lineno
+        out.texts[gid] = row["text"]
     return out
+
+
+def read_generations(path: str | Path) -> dict[str, str]:
+    """``{id: text}`` of a generations JSONL file (see :func:`read_generations_file`)."""
+    return read_generations_file(path).texts
 
 
 def append_generations(path: str | Path, rows: Iterable[dict[str, Any]]) -> None:
     """Append ``{"id", "text"}`` rows and flush, so that an interrupted run loses at most a batch.
 
-    An unterminated last line left by an interrupted write is cut off first, so the new rows
+    A last line without its newline is completed when it is a whole row and cut off at the last
+    newline byte when it is an interrupted write (also inside a UTF-8 character), so the new rows
     start on a line of their own.
     """
     p = Path(path)
@@ -69,12 +123,98 @@ def append_generations(path: str | Path, rows: Iterable[dict[str, Any]]) -> None
     if p.is_file() and p.stat().st_size:
         data = p.read_bytes()
         if not data.endswith(b"\n"):
-            with p.open("r+b") as f:
-                f.truncate(data.rfind(b"\n") + 1)
-    with p.open("a", encoding="utf-8") as f:
+            cut = data.rfind(b"\n") + 1
+            try:
+                _decode_row(data[cut:], str(p))
+                with p.open("ab") as f:
+                    f.write(b"\n")
+            except ValueError:
+                with p.open("r+b") as f:
+                    f.truncate(cut)
+    with p.open("ab") as f:
         for row in rows:
-            f.write(json.dumps({"id": row["id"], "text": row["text"]}, ensure_ascii=False) + "\n")
+            f.write(orjson.dumps({"id": row["id"], "text": row["text"]}) + b"\n")
         f.flush()
+
+
+# ----------------------------------------------------------------------------------------------
+# The stamp of a generations file
+
+
+def _file_digest(path: Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()[:16]
+
+
+def model_fingerprint(model: str | None, adapter: str | None) -> dict[str, Any]:
+    """What identifies the weights: a hub id as written; a local model folder by its config and
+    weight files (names and sizes); an adapter folder by the content of its config and weights."""
+    out: dict[str, Any] = {"model": model, "adapter": adapter}
+    if model and Path(model).is_dir():
+        d = Path(model)
+        cfg = d / "config.json"
+        out["model_config_sha"] = _file_digest(cfg) if cfg.is_file() else None
+        out["model_weights"] = sorted((f.name, f.stat().st_size) for f in d.iterdir()
+                                      if f.suffix in (".safetensors", ".bin", ".pt"))
+    if adapter and Path(adapter).is_dir():
+        d = Path(adapter)
+        out["adapter_files"] = {f.name: _file_digest(f) for f in sorted(d.iterdir())
+                                if f.is_file() and (f.suffix in (".safetensors", ".bin") or f.name == "adapter_config.json")}
+    return out
+
+
+def generation_stamp(*, model: str | None, adapter: str | None, variant: str, settings: Mapping[str, Any]) -> dict[str, Any]:
+    """The stamp of a generations file: model/adapter fingerprint, variant and decoding settings, and their hash."""
+    body = {"weights": model_fingerprint(model, adapter), "variant": variant, "settings": dict(settings)}
+    blob = json.dumps(body, sort_keys=True, separators=(",", ":"), default=str)
+    return {**body, "hash": hashlib.sha256(blob.encode()).hexdigest()[:16]}
+
+
+def stamp_path(generations: str | Path) -> Path:
+    return Path(str(generations) + STAMP_SUFFIX)
+
+
+def read_stamp(generations: str | Path) -> dict[str, Any] | None:
+    p = stamp_path(generations)
+    return json.loads(p.read_text(encoding="utf-8")) if p.is_file() else None
+
+
+def _differences(a: Any, b: Any, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            if k != "hash":
+                out += _differences(a.get(k), b.get(k), f"{prefix}{k}.")
+        return out
+    return [] if a == b else [f"{prefix.rstrip('.')}: {a!r} -> {b!r}"]
+
+
+def claim_generations(path: str | Path, stamp: dict[str, Any]) -> None:
+    """Before generating into ``path``: refuse to resume a file another model / variant / setting
+    wrote; stamp a new (or empty) file.
+
+    Raises:
+        ValueError: the file holds rows but no stamp, or a stamp that differs (the differences named).
+    """
+    p = Path(path)
+    has_rows = bool(read_generations_file(p).texts) if p.is_file() else False
+    old = read_stamp(p)
+    if has_rows and old is None:
+        raise ValueError(f"{p} holds generations but no {stamp_path(p).name}: it cannot be shown to come from this "
+                         "model and settings; use another out_dir or remove the file to regenerate")
+    if old is not None and has_rows and old.get("hash") != stamp["hash"]:
+        diff = "; ".join(_differences(old, stamp)[:8])
+        raise ValueError(f"{p} was generated under another stamp ({diff}); resuming would mix two models' answers. "
+                         "Use another out_dir, or remove the file to regenerate")
+    stamp_path(p).parent.mkdir(parents=True, exist_ok=True)
+    stamp_path(p).write_text(json.dumps(stamp, indent=2, default=str) + "\n", encoding="utf-8")
+
+
+# ----------------------------------------------------------------------------------------------
+# Rows and summaries
 
 
 def _clean(obj: Any) -> Any:
@@ -87,12 +227,16 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
+_ORJSON = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
+
+
 def write_jsonl(path: str | Path, rows: Sequence[dict[str, Any]]) -> None:
+    """One JSON object per line, full precision (shortest round-trip floats), NaN / inf as null."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    with p.open("w", encoding="utf-8") as f:
+    with p.open("wb") as f:
         for row in rows:
-            f.write(json.dumps(_clean(row), ensure_ascii=False) + "\n")
+            f.write(orjson.dumps(row, option=_ORJSON) + b"\n")
 
 
 def write_json(path: str | Path, obj: Any) -> None:
