@@ -1,48 +1,53 @@
 """``ccot baselines``: model-free planners written as generations and graded by the same scorer.
 
 Each baseline turns a record into a ``full``-variant answer (``target_to_json``), so the parser
-and every metric treat it exactly like a model. What each one emits:
+and every metric treat it exactly like a model. The *blind* ones see only what the record's
+``inputs`` block holds about the ego (its history and speed), never the images, actors or labels;
+they belong beside every model in Table 1 (how much of open-loop L2 the ego's own motion explains).
 
-| baseline | trajectory | meta-action | stages 1-4 (scene, critical object, risk, leaves) |
+| baseline | sees | trajectory | meta-action |
 |---|---|---|---|
-| ``expert`` | ``labels.expert_future`` (the recorded future) | the leaf nearest the expert future (``labels.leaves[].mean_l2_to_expert_m``) | copied from the target |
-| ``constant_velocity`` | ``labels.ego_speed_mps`` (speed at t, history-available) straight ahead (or along the last history step, ``cv_heading=history``) | ``main, main`` | copied from the target |
-| ``constant_speed`` | speed at t along the recorded path (privileged: it knows the path, not the speed profile) | ``main, main`` | copied from the target |
-| ``oracle`` | the target's (the labeller's selected leaf, or the expert future when it is Safe) | ``labels.selected_leaf`` | scene, critical object and risk from the target; leaves from ``labels.leaves`` (Safe = ``safe``) |
+| ``constant_velocity`` | inputs (blind) | the speed at t kept for 3 s, straight ahead (``heading=history``: along the last history step) | ``main, main`` |
+| ``constant_acceleration`` | inputs (blind) | the acceleration of the last ``ca_window_s`` of history kept (speed floored at 0) | ``main, main`` |
+| ``ego_mlp`` | inputs (blind) | an AD-MLP-style MLP on the ego history and speed, trained on the train split (:mod:`ccot.eval.ego_mlp`) | ``main, main`` |
+| ``constant_speed`` | inputs + recorded path (privileged) | the speed at t along the recorded path | ``main, main`` |
+| ``expert`` | labels (privileged) | ``labels.expert_future`` (the recorded future) | the leaf nearest the expert future |
+| ``oracle`` | labels (privileged) | the target's (the labeller's selected leaf, or the expert future when it is Safe) | ``labels.selected_leaf`` |
 
-Stages 1-4 are copied only so that the answer parses; for every baseline but the oracle the
-language, risk and counterfactual metrics are therefore *not meaningful* (they measure the copy)
-and ``summary.json`` says so (``baseline.not_meaningful``). The oracle is the labeller's own
-tree and selection: an upper bound for the meta-action route and a consistency check of the
-scorer (meta-action accuracy 100 %). On windows whose target came from the expert
-(``labels.target_source == "expert"``) the expert's L2 is 0.
+Stages 1-4 are copied from the target only so that the answer parses; for every baseline but the
+oracle the language, risk and counterfactual metrics are therefore *not meaningful* (they measure
+the copy) and ``summary.json`` says so (``baseline.not_meaningful``). The oracle is the labeller's
+own tree and selection: an upper bound for the meta-action route and a consistency check of the
+scorer (meta-action accuracy 100 %).
 
-Writes ``OUT/<baseline>/{generations.jsonl, per_sample.jsonl, summary.json}`` and ``OUT/baselines.md``.
+Writes ``OUT/<baseline>/{generations.jsonl, per_sample.jsonl, summary.json, scene_stats.json}``,
+``OUT/ego_mlp/model.json`` and ``OUT/baselines.md``.
 """
 
 from __future__ import annotations
 
 import copy
 import logging
-import re
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from omegaconf import DictConfig
 
+from ccot.constants import DT_S, WAYPOINT_TIMES_S
+from ccot.eval.ego_mlp import EgoMLPConfig, train_ego_mlp
 from ccot.eval.io import load_records, write_json, write_jsonl
-from ccot.eval.metrics import WAYPOINT_TIMES_S
+from ccot.labels.inputs import record_window_input
 from ccot.labels.schema import LEAF_ORDER, target_to_json
 
 log = logging.getLogger(__name__)
 
-BASELINES = ("expert", "constant_velocity", "constant_speed", "oracle")
+BASELINES = ("expert", "constant_velocity", "constant_acceleration", "ego_mlp", "constant_speed", "oracle")
+BLIND = ("constant_velocity", "constant_acceleration", "ego_mlp")
 NOT_MEANINGFUL = ["language_acc", "language_acc/stage1_scene", "language_acc/stage2_critical_object",
                   "language_acc/stage3_risk", "language_acc/stage4_counterfactual", "risk_acc", "risk_recall",
                   "risk_precision", "cf_acc"]
-_EGO_HISTORY = re.compile(r"Ego \(speed now [-0-9.]+ m/s\): (\[.*?\]\])")
 
 
 def _times(record: dict[str, Any]) -> np.ndarray:
@@ -56,17 +61,22 @@ def _with_plan(record: dict[str, Any], meta: tuple[str, str], trajectory) -> dic
     return target
 
 
-def ego_history_from_prompt(record: dict[str, Any]) -> np.ndarray | None:
-    """The ego history trajectory (H, 2) printed in the record's user text, or None."""
-    for m in record.get("messages", []):
-        if m.get("role") != "user":
-            continue
-        for it in m.get("content", []):
-            hit = _EGO_HISTORY.search(it.get("text", "")) if it.get("type") == "text" else None
-            if hit:
-                pts = re.findall(r"\[(-?[0-9.]+), (-?[0-9.]+)\]", hit.group(1))
-                return np.array([[float(x), float(y)] for x, y in pts]) if pts else None
-    return None
+def ego_history(record: dict[str, Any]) -> np.ndarray:
+    """(H, 2) the ego history positions the prompt shows, from the record's ``inputs`` block."""
+    return record_window_input(record).ego_xy
+
+
+def _direction(record: dict[str, Any], heading: str) -> np.ndarray:
+    if heading == "straight":
+        return np.array([1.0, 0.0])
+    if heading != "history":
+        raise ValueError(f"heading must be 'straight' or 'history', got {heading!r}")
+    hist = ego_history(record)
+    if len(hist) >= 2:
+        d = hist[-1] - hist[-2]
+        if np.hypot(*d) > 1e-6:
+            return d / np.hypot(*d)
+    return np.array([1.0, 0.0])
 
 
 def expert(record: dict[str, Any], **_: Any) -> dict[str, Any]:
@@ -82,19 +92,34 @@ def expert(record: dict[str, Any], **_: Any) -> dict[str, Any]:
 
 
 def constant_velocity(record: dict[str, Any], cv_heading: str = "straight", **_: Any) -> dict[str, Any]:
-    """Speed at t kept for 3 s, straight ahead (ego frame +x) or along the last history step."""
-    v = float(record["labels"]["ego_speed_mps"])
-    direction = np.array([1.0, 0.0])
-    if cv_heading == "history":
-        hist = ego_history_from_prompt(record)
-        if hist is not None and len(hist) >= 2:
-            d = hist[-1] - hist[-2]
-            if np.hypot(*d) > 1e-6:
-                direction = d / np.hypot(*d)
-    elif cv_heading != "straight":
-        raise ValueError(f"cv_heading must be 'straight' or 'history', got {cv_heading!r}")
-    traj = v * _times(record)[:, None] * direction[None, :]
+    """The speed at t (``inputs.ego_speed_mps``) kept for 3 s, straight ahead or along the last history step."""
+    v = float(record_window_input(record).ego_speed_mps)
+    traj = v * _times(record)[:, None] * _direction(record, cv_heading)[None, :]
     return _with_plan(record, ("main", "main"), traj)
+
+
+def history_acceleration(record: dict[str, Any], window_s: float = 0.5) -> float:
+    """[m/s^2] mean acceleration over the last ``window_s`` of the ego history (``inputs``)."""
+    w = record_window_input(record)
+    n = max(1, min(len(w.ego_speed) - 1, int(round(window_s / DT_S))))
+    dt = float(w.history_times_s[-1] - w.history_times_s[-1 - n])
+    return float((w.ego_speed[-1] - w.ego_speed[-1 - n]) / dt) if dt > 0 else 0.0
+
+
+def constant_acceleration(record: dict[str, Any], cv_heading: str = "straight", ca_window_s: float = 0.5,
+                          **_: Any) -> dict[str, Any]:
+    """The history's last acceleration kept for 3 s (a braking ego stops and stays), speed at t from ``inputs``."""
+    v0 = float(record_window_input(record).ego_speed_mps)
+    a = history_acceleration(record, ca_window_s)
+    t = _times(record)
+    if a < 0 and v0 > 0:
+        t_stop = -v0 / a
+        s = np.where(t < t_stop, v0 * t + 0.5 * a * t * t, v0 * t_stop + 0.5 * a * t_stop * t_stop)
+    elif a < 0:
+        s = np.zeros_like(t)
+    else:
+        s = v0 * t + 0.5 * a * t * t
+    return _with_plan(record, ("main", "main"), s[:, None] * _direction(record, cv_heading)[None, :])
 
 
 def along_path(path: np.ndarray, distances: np.ndarray) -> np.ndarray:
@@ -109,19 +134,14 @@ def along_path(path: np.ndarray, distances: np.ndarray) -> np.ndarray:
     pts = np.vstack([pts[:1], pts[1:][keep]])
     seg, seg_len = seg[keep], seg_len[keep]
     cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-    out = np.empty((len(distances), 2))
-    for i, s in enumerate(distances):
-        if s >= cum[-1]:
-            out[i] = pts[-1] + (s - cum[-1]) * seg[-1] / seg_len[-1]
-        else:
-            k = int(np.searchsorted(cum, s, side="right") - 1)
-            out[i] = pts[k] + (s - cum[k]) * seg[k] / seg_len[k]
-    return out
+    d = np.asarray(distances, dtype=np.float64)
+    k = np.clip(np.searchsorted(cum, d, side="right") - 1, 0, len(seg) - 1)
+    return pts[k] + (d - cum[k])[:, None] * seg[k] / seg_len[k][:, None]
 
 
 def constant_speed(record: dict[str, Any], **_: Any) -> dict[str, Any]:
-    """Speed at t along the recorded path (``labels.expert_future``)."""
-    v = float(record["labels"]["ego_speed_mps"])
+    """Speed at t along the recorded path (``labels.expert_future``): privileged (it knows the path)."""
+    v = float(record_window_input(record).ego_speed_mps)
     traj = along_path(np.asarray(record["labels"]["expert_future"]), v * _times(record))
     return _with_plan(record, ("main", "main"), traj)
 
@@ -144,39 +164,65 @@ def oracle(record: dict[str, Any], **_: Any) -> dict[str, Any]:
 PLANNERS: dict[str, Callable[..., dict[str, Any]]] = {
     "expert": expert,
     "constant_velocity": constant_velocity,
+    "constant_acceleration": constant_acceleration,
     "constant_speed": constant_speed,
     "oracle": oracle,
 }
 DESCRIPTIONS = {
-    "expert": "recorded future; meta-action = nearest leaf; stages 1-4 copied from the target",
-    "constant_velocity": "speed at t straight ahead, main-main; stages 1-4 copied from the target",
-    "constant_speed": "speed at t along the recorded path, main-main; stages 1-4 copied from the target",
+    "expert": "recorded future; meta-action = nearest leaf; stages 1-4 copied from the target (privileged)",
+    "constant_velocity": "blind: speed at t kept, main-main; stages 1-4 copied from the target",
+    "constant_acceleration": "blind: the last 0.5 s of history's acceleration kept, main-main; stages 1-4 copied",
+    "ego_mlp": "blind: AD-MLP-style MLP on the ego history and speed (train split); stages 1-4 copied",
+    "constant_speed": "speed at t along the recorded path (privileged: the path), main-main; stages 1-4 copied",
     "oracle": "the labeller's tree and selection (target trajectory); an upper bound",
 }
 
 
-def baseline_generations(records: list[dict[str, Any]], name: str, **options: Any) -> list[dict[str, str]]:
-    """``[{"id", "text"}]`` of baseline ``name`` for every record (full-variant JSON)."""
+def baseline_generations(records: list[dict[str, Any]], name: str, *, ego_mlp=None, **options: Any) -> list[dict[str, str]]:
+    """``[{"id", "text"}]`` of baseline ``name`` for every record (full-variant JSON).
+
+    Args:
+        ego_mlp: the trained :class:`ccot.eval.ego_mlp.EgoMLP` (required for ``name="ego_mlp"``).
+    """
+    if name == "ego_mlp":
+        if ego_mlp is None:
+            raise ValueError("baseline ego_mlp needs a trained model (train_ego_mlp on the train split)")
+        pred = ego_mlp.predict(records)
+        return [{"id": r["id"], "text": target_to_json(_with_plan(r, ("main", "main"), p), "full")}
+                for r, p in zip(records, pred, strict=True)]
     if name not in PLANNERS:
-        raise ValueError(f"unknown baseline {name!r}; expected one of {list(PLANNERS)}")
+        raise ValueError(f"unknown baseline {name!r}; expected one of {list(BASELINES)}")
     return [{"id": r["id"], "text": target_to_json(PLANNERS[name](r, **options), "full")} for r in records]
 
 
-def run_baselines(records: list[dict[str, Any]], out_dir: str | Path, names=BASELINES, mcfg: dict[str, Any] | None = None,
+def run_baselines(records: list[dict[str, Any]], out_dir: str | Path, names: Sequence[str] = BASELINES,
+                  mcfg: dict[str, Any] | None = None, *, train_records: Sequence[dict[str, Any]] | None = None,
+                  ego_mlp_cfg: EgoMLPConfig | None = None, dataset: str | Path | None = None, split: str | None = None,
                   **options: Any) -> dict[str, dict[str, Any]]:
     """Write and score each baseline under ``out_dir/<name>/``; returns ``{name: summary}``."""
     from ccot.eval.evaluate import score_and_write
+    from ccot.eval.protocol import resolve_metrics
+    from ccot.eval.score import prepare_records
 
-    mcfg = dict(mcfg or {})
-    mcfg["variant"] = "full"
+    mcfg_d = dict(mcfg or {})
+    mcfg_d["variant"] = "full"
+    metrics = resolve_metrics(mcfg_d)
+    prepared = prepare_records(records, metrics)  # once for every baseline
     out = Path(out_dir)
+    model = None
+    if "ego_mlp" in names:
+        model = train_ego_mlp(list(train_records or []), ego_mlp_cfg)
+        write_json(out / "ego_mlp" / "model.json", model.describe())
     summaries = {}
     for name in names:
-        gens = baseline_generations(records, name, **options)
+        gens = baseline_generations(records, name, ego_mlp=model, **options)
         write_jsonl(out / name / "generations.jsonl", gens)
         info = {"mode": "baseline", "baseline": name, "label": name}
-        _, summary = score_and_write(records, {g["id"]: g["text"] for g in gens}, out / name, mcfg, info)
-        summary["baseline"] = {"name": name, "description": DESCRIPTIONS[name],
+        seeds = [model.cfg.seed] if name == "ego_mlp" and model is not None else []
+        _, summary = score_and_write(records, {g["id"]: g["text"] for g in gens}, out / name, metrics, info,
+                                     dataset=dataset, split=split, seeds=seeds, prepared=prepared)
+        summary["baseline"] = {"name": name, "description": DESCRIPTIONS[name], "blind": name in BLIND,
+                               "privileged": name not in BLIND,
                                "not_meaningful": [] if name == "oracle" else NOT_MEANINGFUL}
         write_json(out / name / "summary.json", summary)
         summaries[name] = summary
@@ -184,13 +230,13 @@ def run_baselines(records: list[dict[str, Any]], out_dir: str | Path, names=BASE
 
 
 def baselines_markdown(summaries: dict[str, dict[str, Any]], subset: str = "mixed") -> str:
-    cols = [("Lang. acc", "language_acc", "pct"), ("Risk acc", "risk_acc", "pct"), ("Risk rec.", "risk_recall", "pct"),
-            ("Meta acc", "meta_action_acc", "pct"), ("Tree cons.", "tree_consistency", "pct"),
+    cols = [("Lang. acc", "language_acc", "pct"), ("Risk acc", "risk_acc", "pct"), ("Meta acc", "meta_action_acc", "pct"),
             ("L2 avg@1s (m)", "l2_avg@1s", "m"), ("L2 avg@3s (m)", "l2_avg@3s", "m"),
-            ("L2 at@3s (m)", "l2_at@3s", "m"), ("Coll any@3s", "coll_any@3s", "pct"),
-            ("Coll step@3s", "coll_step@3s", "pct"), ("Coll mean@3s", "coll_mean@3s", "pct")]
-    lines = [f"Baselines ({subset} samples; * = copied from the labels, not meaningful)", "",
-             "| Baseline | " + " | ".join(c[0] for c in cols) + " |", "|---|" + "---:|" * len(cols)]
+            ("Coll any@3s", "coll_any@3s", "pct"), ("Contact", "plan_contact_rate", "pct"),
+            ("Mitig. (0-5)", "mitigation", "s"), ("PDMS w/o DAC", "pdm_score_no_dac", "s")]
+    lines = [f"Baselines ({subset} samples; * = copied from the labels, not meaningful; blind = sees only the ego's "
+             "history and speed)", "",
+             "| Baseline | Blind | " + " | ".join(c[0] for c in cols) + " |", "|---|---|" + "---:|" * len(cols)]
     for name, s in summaries.items():
         sub = s["subsets"][subset]
         bad = set(s.get("baseline", {}).get("not_meaningful", []))
@@ -199,18 +245,27 @@ def baselines_markdown(summaries: dict[str, dict[str, Any]], subset: str = "mixe
             v = sub.get(key)
             txt = "N/A" if v is None else (f"{100 * v:.1f}" if kind == "pct" else f"{v:.2f}")
             cells.append(txt + ("*" if key in bad and v is not None else ""))
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        blind = "yes" if s.get("baseline", {}).get("blind") else "no"
+        lines.append(f"| {name} | {blind} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
 def run(cfg: DictConfig) -> int:
     """Write and score the model-free baselines (dataset=DIR out_dir=OUT baselines=[...])."""
+    from ccot.config import validate_config
     from ccot.eval.evaluate import metrics_cfg_of
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    records = load_records(cfg.dataset, cfg.split, cfg.get("limit"))
     names = list(cfg.baselines)
-    summaries = run_baselines(records, cfg.out_dir, names, metrics_cfg_of(cfg), cv_heading=str(cfg.cv_heading))
+    unknown = sorted(set(names) - set(BASELINES))
+    if unknown:
+        raise ValueError(f"baselines: unknown {unknown}; expected some of {list(BASELINES)}")
+    records = load_records(cfg.dataset, cfg.split, cfg.get("limit"))
+    train = load_records(cfg.dataset, cfg.train_split) if "ego_mlp" in names else None
+    mlp_cfg = validate_config(cfg.ego_mlp, EgoMLPConfig, "ego_mlp.")
+    summaries = run_baselines(records, cfg.out_dir, names, metrics_cfg_of(cfg), train_records=train, ego_mlp_cfg=mlp_cfg,
+                              dataset=cfg.dataset, split=str(cfg.split), cv_heading=str(cfg.cv_heading),
+                              ca_window_s=float(cfg.ca_window_s))
     md = baselines_markdown(summaries)
     Path(cfg.out_dir, "baselines.md").write_text(md, encoding="utf-8")
     print(md)
