@@ -1,10 +1,19 @@
 """``ccot tables``: the paper's Table 1 (main results) and Table 2 (ablations by validation type).
 
-Input: eval output dirs (each with the ``summary.json`` of ``ccot eval`` / ``ccot baselines``),
-listed in ``configs/tables.yaml`` with a label and the table/row they fill. Output under
-``out_dir``: ``table1.md``, ``table1.tex``, ``table1.csv``, ``table2.md``, ``table2.tex``,
-``table2.csv``. The paper's published rows are printed beside ours and labelled ``paper``; a
-footnote states the metric conventions of our numbers. Only reads JSON: no model, no GPU.
+Input: eval output dirs (each with the ``summary.json`` of ``ccot eval`` / ``ccot baselines``,
+and the ``scene_stats.json`` beside it), listed in ``configs/tables.yaml`` with a label and the
+table/row they fill. A run's ``dir`` may list several folders: runs of one config with different
+seeds, shown as mean +- std across seeds. Output under ``out_dir``: ``table{1,2}.{md,tex,csv}``.
+
+- Every number of ours carries its 95 % bootstrap interval (scenarios resampled; for several seeds
+  the same scenario resample is applied to every seed and the seed mean taken).
+- The protocol card of the runs is printed under each table; runs whose cards differ (another
+  metric config, another dataset or split) are refused unless ``allow_mixed_protocols=true``.
+- Table 1 must hold a blind baseline row (an ego-status-only planner: ``ccot baselines``'
+  ego_mlp, constant_velocity, constant_acceleration) unless ``require_blind_baselines=false``.
+- The paper's published rows are printed beside ours and labelled ``paper``.
+
+Only reads JSON: no model, no GPU.
 """
 
 from __future__ import annotations
@@ -13,13 +22,16 @@ import csv
 import io
 import json
 import logging
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from omegaconf import DictConfig
 
-from ccot.config import to_container
+from ccot.config import ConfigError, to_container
+from ccot.eval.protocol import card_line, comparable_key
 
 log = logging.getLogger(__name__)
 
@@ -62,33 +74,122 @@ VARIANT_LABELS = {
 SUBSET_LABELS = {"positive": "Positive Samples", "negative": "Negative Samples", "mixed": "Mixed Samples"}
 HEADERS = ("Lang. Acc. (%)", "Risk Acc. (%)", "Risk Rec. (%)", "L2@1s (m)", "L2@3s (m)", "Coll. (%)")
 KINDS = ("pct", "pct", "pct", "m", "m", "pct2")  # the paper prints Coll. with 2 decimals
+SAFETY_HEADERS = ("Mitig. (0-5)", "PDMS w/o DAC")
+SAFETY_KEYS = ("mitigation", "pdm_score_no_dac")
 EXTRA_HEADERS = ("N", "Parse fail. (%)")
 
 
-def metric_keys(cfg: dict[str, Any]) -> list[str]:
+def _headline(cfg: dict[str, Any], cards: Sequence[dict[str, Any] | None]) -> tuple[str, str]:
+    """The L2 convention and collision aggregation: the config's, else the runs' protocol headline."""
+    head = next((c.get("l2", {}).get("headline") for c in cards if c), None) or "l2_avg, coll_any"
+    l2_default, coll_default = (h.strip().split("_", 1)[1] for h in head.split(","))
+    return cfg.get("l2_convention") or l2_default, cfg.get("coll_aggregation") or coll_default
+
+
+def metric_keys(cfg: dict[str, Any], cards: Sequence[dict[str, Any] | None] = ()) -> list[str]:
     """Summary keys of the six columns under the configured conventions."""
-    l2 = f"{cfg.get('l2_prefix', 'l2')}_{cfg.get('l2_convention', 'avg')}"
-    coll = f"coll_{cfg.get('coll_aggregation', 'any')}@{float(cfg.get('coll_horizon_s', 3.0)):g}s"
+    conv, agg = _headline(cfg, cards)
+    l2 = f"{cfg.get('l2_prefix', 'l2')}_{conv}"
+    coll = f"coll_{agg}@{float(cfg.get('coll_horizon_s', 3.0)):g}s"
     return ["language_acc", "risk_acc", "risk_recall", f"{l2}@1s", f"{l2}@3s", coll]
 
 
-def _load_summary(run: dict[str, Any]) -> dict[str, Any]:
-    path = Path(run["dir"]) / "summary.json"
+def _run_dirs(run: dict[str, Any]) -> list[Path]:
+    d = run["dir"]
+    return [Path(x) for x in (d if isinstance(d, (list, tuple)) else [d])]
+
+
+def _load_summary(path_dir: Path, label: str) -> dict[str, Any]:
+    path = path_dir / "summary.json"
     if not path.is_file():
-        raise FileNotFoundError(f"tables: run {run.get('label', run['dir'])!r} has no {path}; run ccot eval first")
+        raise FileNotFoundError(f"tables: run {label!r} has no {path}; run ccot eval first")
     return json.loads(path.read_text(encoding="utf-8"))
 
 
-def _cell(value: float | None, kind: str, not_meaningful: bool = False, empty: bool = False) -> str:
-    if empty:
+def _load_stats(path_dir: Path) -> dict[str, Any] | None:
+    path = path_dir / "scene_stats.json"
+    return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else None
+
+
+class RunCell:
+    """One run (one or several seeds) in one subset: value, interval, spread."""
+
+    def __init__(self, summaries: list[dict[str, Any]], stats: list[dict[str, Any] | None], subset: str,
+                 keys: Sequence[str]):
+        self.subs = [s["subsets"].get(subset, {"n": 0}) for s in summaries]
+        self.n = int(self.subs[0].get("n", 0))
+        self.keys = list(keys)
+        self.values: dict[str, float | None] = {}
+        self.std: dict[str, float | None] = {}
+        self.ci: dict[str, list[float] | None] = {}
+        seeds = len(summaries)
+        for k in keys:
+            vals = [s.get(k) for s in self.subs]
+            if any(v is None for v in vals) or not self.n:
+                self.values[k], self.std[k], self.ci[k] = None, None, None
+                continue
+            self.values[k] = float(np.mean(vals))
+            self.std[k] = float(np.std(vals, ddof=1)) if seeds > 1 else None
+            self.ci[k] = (self.subs[0].get("ci95") or {}).get(k) if seeds == 1 else _pooled_ci(stats, subset, k, summaries)
+
+
+def _pooled_ci(stats: list[dict[str, Any] | None], subset: str, key: str, summaries) -> list[float] | None:
+    """Interval of the seed mean: one scenario resample applied to every seed, the seeds' ratios averaged."""
+    if any(s is None or subset not in s or key not in s[subset]["keys"] for s in stats):
+        return None
+    card = summaries[0].get("protocol") or {}
+    boot = card.get("bootstrap") or {"samples": 1000, "level": 0.95, "seed": 0}
+    if not boot.get("samples"):
+        return None
+    scenes = sorted(set().union(*(s[subset]["scenes"] for s in stats)))
+    index = {n: i for i, n in enumerate(scenes)}
+    g = len(scenes)
+    rng = np.random.default_rng(int(boot.get("seed", 0)))
+    draws = rng.integers(0, g, size=(int(boot["samples"]), g)) + (np.arange(int(boot["samples"])) * g)[:, None]
+    counts = np.bincount(draws.ravel(), minlength=int(boot["samples"]) * g).reshape(-1, g).astype(np.float64)
+    ratios = []
+    for s in stats:
+        st = s[subset]
+        j = st["keys"].index(key)
+        num, den = np.zeros(g), np.zeros(g)
+        idx = [index[n] for n in st["scenes"]]
+        num[idx] = np.asarray(st["num"], dtype=np.float64)[:, j]
+        den[idx] = np.asarray(st["den"], dtype=np.float64)[:, j]
+        nb, db = counts @ num, counts @ den
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratios.append(np.where(db > 0, nb / np.where(db > 0, db, 1.0), np.nan))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a resample without the key's samples: NaN, dropped
+        mean = np.nanmean(np.stack(ratios), axis=0)
+    alpha = (1.0 - float(boot.get("level", 0.95))) / 2
+    if not np.isfinite(mean).any():
+        return None
+    return [float(np.nanquantile(mean, alpha)), float(np.nanquantile(mean, 1 - alpha))]
+
+
+def _num(value: float, kind: str) -> str:
+    if kind == "pct":
+        return f"{100.0 * value:.1f}"
+    if kind == "pct2":
+        return f"{100.0 * value:.2f}"
+    return f"{value:.2f}"
+
+
+def _cell(rc: RunCell, key: str, kind: str, not_meaningful: bool, intervals: bool) -> str:
+    if not rc.n:
         return "-"
-    if value is None:
+    v = rc.values.get(key)
+    if v is None:
         return "N/A"
     if not_meaningful:
         return "n/m"
-    if kind == "pct":
-        return f"{100.0 * value:.1f}"
-    return f"{100.0 * value:.2f}" if kind == "pct2" else f"{value:.2f}"
+    out = _num(v, kind)
+    if rc.std.get(key) is not None:
+        out += f" ± {_num(rc.std[key], kind)}"
+    ci = rc.ci.get(key)
+    if intervals and ci:
+        out += f" [{_num(ci[0], kind)}, {_num(ci[1], kind)}]"
+    return out
 
 
 def _paper_cell(value: float | None, kind: str) -> str:
@@ -97,37 +198,77 @@ def _paper_cell(value: float | None, kind: str) -> str:
     return f"{value:.1f}" if kind == "pct" else f"{value:.2f}"  # pct2 and m: 2 decimals
 
 
-def our_row(summary: dict[str, Any], subset: str, keys: Sequence[str]) -> tuple[list[str], list[Any]]:
-    """Formatted cells and raw values of one summary subset (the six columns, then N and parse failures)."""
-    sub = summary["subsets"].get(subset, {"n": 0})
-    empty = not sub.get("n")
-    bad = set(summary.get("baseline", {}).get("not_meaningful", []))
-    cells = [_cell(sub.get(k), kind, k in bad, empty) for k, kind in zip(keys, KINDS, strict=True)]
-    raw = [None if empty else sub.get(k) for k in keys]
-    cells += [str(sub.get("n", 0)), "-" if empty else _cell(sub.get("parse_failure_rate"), "pct")]
-    raw += [sub.get("n", 0), sub.get("parse_failure_rate")]
-    return cells, raw
+class LoadedRun:
+    def __init__(self, run: dict[str, Any]):
+        self.run = run
+        self.dirs = _run_dirs(run)
+        label = run.get("label") or self.dirs[0].name
+        self.summaries = [_load_summary(d, label) for d in self.dirs]
+        self.stats = [_load_stats(d) for d in self.dirs]
+        self.summary = self.summaries[0]
+        self.label = run.get("label") or self.summary.get("run", {}).get("label") or self.dirs[0].name
+        self.card = self.summary.get("protocol")
+        self.not_meaningful = set(self.summary.get("baseline", {}).get("not_meaningful", []))
+        self.blind = bool(self.summary.get("baseline", {}).get("blind"))
+        keys = {comparable_key(s.get("protocol")) for s in self.summaries}
+        if len(keys) > 1:
+            raise ConfigError(f"tables: the seeds of run {self.label!r} ({', '.join(map(str, self.dirs))}) have different "
+                              "protocol cards; they are not runs of one config")
+
+    def seeds(self) -> list[int]:
+        return sorted({int(x) for s in self.summaries for x in (s.get("protocol") or {}).get("seeds", [])})
 
 
-def footnote(cfg: dict[str, Any], summaries: Sequence[dict[str, Any]]) -> list[str]:
-    keys = metric_keys(cfg)
+def check_protocols(runs: Sequence[LoadedRun], allow_mixed: bool, table: str) -> list[str]:
+    """Footnote lines stating the protocol card(s); refuses differing cards unless ``allow_mixed``.
+
+    Raises:
+        ConfigError: runs of one table carry different protocol cards.
+    """
+    groups: dict[str, list[LoadedRun]] = {}
+    for r in runs:
+        groups.setdefault(comparable_key(r.card), []).append(r)
+    if len(groups) > 1 and not allow_mixed:
+        desc = "; ".join(f"{', '.join(r.label for r in rs)}: {json.loads(k) if k != 'none' else 'no card'}"
+                         for k, rs in groups.items())
+        raise ConfigError(f"tables: {table} would mix runs with different protocol cards ({desc}). Score them under one "
+                          "metric config on one dataset split, or pass allow_mixed_protocols=true to print them anyway")
+    lines = []
+    for rs in groups.values():
+        prefix = f"[{', '.join(r.label for r in rs)}] " if len(groups) > 1 else ""
+        card = dict(rs[0].card or {})
+        card.pop("seeds", None)  # seeds differ per run: listed below
+        lines.append(prefix + card_line(card or None))
+    seeds = [f"{r.label} {r.seeds()}" for r in runs if r.seeds()]
+    if seeds:
+        lines.append("Seeds: " + "; ".join(seeds) + ".")
+    return lines
+
+
+def footnote(cfg: dict[str, Any], runs: Sequence[LoadedRun], keys: Sequence[str], protocol_lines: Sequence[str]) -> list[str]:
+    conv, agg = keys[3].split("_")[-1].split("@")[0], keys[5].split("_")[1].split("@")[0]
+    l2_text = ("mean Euclidean error over the waypoints with time <= T (ST-P3 / VAD / OmniDrive)" if conv == "avg"
+               else "error of the waypoint at exactly T (UniAD)")
+    ref = ("recorded (expert) future" if cfg.get("l2_prefix") == "l2_expert" else "target trajectory"
+           if cfg.get("l2_prefix") == "l2_target" else "l2_reference trajectory of the eval run")
+    agg_text = {"any": "the sample collides at any waypoint <= T", "step": "collision at the waypoint at T (UniAD)",
+                "mean": "mean over the waypoints <= T of the collision indicator (VAD / ST-P3)"}[agg]
     lines = [
-        f"Ours: keys {', '.join(keys)} of summary.json. L2@T '{cfg.get('l2_convention', 'avg')}' = "
-        + ("mean Euclidean error over the waypoints with time <= T (ST-P3 / VAD / OmniDrive)" if cfg.get("l2_convention", "avg") == "avg"
-           else "error of the waypoint at exactly T (UniAD)")
-        + f", against the {'recorded (expert) future' if cfg.get('l2_prefix') == 'l2_expert' else 'target trajectory' if cfg.get('l2_prefix') == 'l2_target' else 'l2_reference trajectory of the eval run'}.",
-        f"Coll. = coll_{cfg.get('coll_aggregation', 'any')}@{float(cfg.get('coll_horizon_s', 3.0)):g}s: oriented ego box at each predicted "
-        "waypoint vs the other vehicles' boxes at the same time; 'any' = the sample collides at any waypoint <= T. "
-        "Actors past a recording's end are extrapolated at constant velocity.",
+        f"Ours: keys {', '.join(keys)} of summary.json. L2@T '{conv}' = {l2_text}, against the {ref}.",
+        f"Coll. = {keys[5]}: ego box at each predicted waypoint vs the other actors' boxes at the same time; '{agg}' = "
+        f"{agg_text}. Actors past a recording's end are extrapolated at constant velocity.",
+        "Mitig. = NeuroNCAP-style mitigation score (0-5) on accident windows where keeping speed makes contact; PDMS w/o "
+        "DAC = PDM-style score without the drivable-area term (no map): NC x (5 TTC + 5 EP + 2 C) / 12; both through the "
+        "labeller's 0.1 s contact test with reacting followers.",
         "Unparseable outputs count as wrong in every metric (never dropped); 'Parse fail.' is the share without a JSON object. "
         "Risk recall: Unsafe is positive; N/A when a subset has no Unsafe truth. Language Acc. is N/A for w/o CoT (no reasoning stages).",
-        "n/m: copied from the labels by a model-free baseline (only the oracle's language/risk columns are meaningful).",
+        "[a, b]: 95 % bootstrap interval, scenarios resampled; x ± s: mean ± std across seeds.",
+        "n/m: copied from the labels by a model-free baseline (only the oracle's language/risk columns are meaningful); "
+        "blind baselines see only the ego's history and speed.",
         "paper: published numbers of the C-CoT paper (DeepAccident-CCoT validation set, 2,496 windows); its metric "
         "conventions are not stated beyond 'average L2' and 'collision rate', so they are beside ours, not comparable row for row.",
     ]
-    datasets = sorted({str(s.get("run", {}).get("dataset")) for s in summaries if s.get("run", {}).get("dataset")})
-    if datasets:
-        lines.append("Ours evaluated on: " + ", ".join(datasets) + ".")
+    lines += list(protocol_lines)
     return lines
 
 
@@ -142,7 +283,7 @@ def _md(header: Sequence[str], rows: Sequence[Sequence[str]], title: str, notes:
 
 def _tex_escape(text: str) -> str:
     return (text.replace("\\", r"\textbackslash{}").replace("&", r"\&").replace("%", r"\%").replace("_", r"\_")
-            .replace("#", r"\#"))
+            .replace("#", r"\#").replace("±", r"$\pm$"))
 
 
 def _tex_head(left: Sequence[str]) -> list[str]:
@@ -151,17 +292,18 @@ def _tex_head(left: Sequence[str]) -> list[str]:
     return [
         r"\toprule",
         " & " * (n - 1) + r" & \multicolumn{1}{c}{Language} & \multicolumn{2}{c}{Risk Prediction} & "
-        r"\multicolumn{3}{c}{Output Trajectory} & \multicolumn{2}{c}{} \\",
-        rf"\cmidrule(lr){{{c}-{c}}} \cmidrule(lr){{{c + 1}-{c + 2}}} \cmidrule(lr){{{c + 3}-{c + 5}}}",
-        " & ".join(left) + r" & Acc. & Acc. & Rec. & L2@1s & L2@3s & Coll. & N & Parse fail. \\",
+        r"\multicolumn{3}{c}{Output Trajectory} & \multicolumn{2}{c}{Safety} & \multicolumn{2}{c}{} \\",
+        rf"\cmidrule(lr){{{c}-{c}}} \cmidrule(lr){{{c + 1}-{c + 2}}} \cmidrule(lr){{{c + 3}-{c + 5}}} "
+        rf"\cmidrule(lr){{{c + 6}-{c + 7}}}",
+        " & ".join(left) + r" & Acc. & Acc. & Rec. & L2@1s & L2@3s & Coll. & Mitig. & PDMS & N & Parse fail. \\",
         " & " * (n - 1) + r" & (\%)$\uparrow$ & (\%)$\uparrow$ & (\%)$\uparrow$ & (m)$\downarrow$ & (m)$\downarrow$ "
-        r"& (\%)$\downarrow$ & & (\%) \\",
+        r"& (\%)$\downarrow$ & $\uparrow$ & $\uparrow$ & & (\%) \\",
         r"\midrule",
     ]
 
 
 def _tex_wrap(body: list[str], n_left: int, caption: str, label: str, notes: Sequence[str]) -> str:
-    cols = "l" * n_left + "c" * 8
+    cols = "l" * n_left + "c" * 10
     out = [r"% Generated by ccot tables; needs \usepackage{booktabs,multirow}", r"\begin{table*}[t]", r"\centering",
            rf"\caption{{{_tex_escape(caption)}}}", rf"\label{{{label}}}", r"\scriptsize", rf"\begin{{tabular}}{{{cols}}}"]
     out += body + [r"\bottomrule", r"\end{tabular}"]
@@ -179,57 +321,94 @@ def _csv(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     return buf.getvalue()
 
 
+def _our_cells(lr: LoadedRun, subset: str, keys: Sequence[str], intervals: bool) -> tuple[list[str], list[Any]]:
+    all_keys = [*keys, *SAFETY_KEYS, "parse_failure_rate"]
+    rc = RunCell(lr.summaries, lr.stats, subset, all_keys)
+    kinds = [*KINDS, "s", "s"]
+    cells = [_cell(rc, k, kind, k in lr.not_meaningful, intervals) for k, kind in zip([*keys, *SAFETY_KEYS], kinds, strict=True)]
+    cells += [str(rc.n), "-" if not rc.n else ("N/A" if rc.values["parse_failure_rate"] is None
+                                               else f"{100 * rc.values['parse_failure_rate']:.1f}")]
+    raw: list[Any] = []
+    for k in [*keys, *SAFETY_KEYS]:
+        ci = rc.ci.get(k) or [None, None]
+        raw += [rc.values.get(k), ci[0], ci[1], rc.std.get(k)]
+    raw += [rc.n, rc.values.get("parse_failure_rate"), len(lr.summaries)]
+    return cells, raw
+
+
+def _csv_header(keys: Sequence[str], left: Sequence[str]) -> list[str]:
+    out = list(left)
+    for k in [*keys, *SAFETY_KEYS]:
+        out += [k, f"{k}_ci_lo", f"{k}_ci_hi", f"{k}_std"]
+    return out + ["n", "parse_failure_rate", "n_seeds"]
+
+
 def build_table1(runs: Sequence[dict[str, Any]], cfg: dict[str, Any]) -> dict[str, str]:
-    """Table 1 (one subset, default mixed): published rows, then ours."""
-    keys = metric_keys(cfg)
+    """Table 1 (one subset, default mixed): published rows, then ours (models and blind baselines)."""
     subset = cfg.get("table1_subset", "mixed")
-    runs1 = [r for r in runs if 1 in r.get("tables", [1])]
-    summaries = [_load_summary(r) for r in runs1]
-    header = ["Method", "Source", *HEADERS, *EXTRA_HEADERS]
+    loaded = [LoadedRun(r) for r in runs if 1 in r.get("tables", [1])]
+    if loaded and cfg.get("require_blind_baselines", True) and not any(r.blind for r in loaded):
+        raise ConfigError("tables: Table 1 has no blind baseline row (ego_mlp, constant_velocity or constant_acceleration "
+                          "from `ccot baselines`): add their folders to runs (they show how much of open-loop L2 the "
+                          "ego's own motion explains), or pass require_blind_baselines=false")
+    protocol = check_protocols(loaded, bool(cfg.get("allow_mixed_protocols", False)), "Table 1")
+    keys = metric_keys(cfg, [r.card for r in loaded])
+    intervals = bool(cfg.get("intervals", True))
+    header = ["Method", "Source", *HEADERS, *SAFETY_HEADERS, *EXTRA_HEADERS]
     md_rows, tex_rows, csv_rows = [], [], []
     if cfg.get("published", True):
         for name, vals in PAPER_TABLE1:
-            cells = [_paper_cell(v, k) for v, k in zip(vals, KINDS, strict=True)] + ["", ""]
+            cells = [_paper_cell(v, k) for v, k in zip(vals, KINDS, strict=True)] + ["", "", "", ""]
             md_rows.append([name, "paper", *cells])
             tex_rows.append(" & ".join([_tex_escape(name), r"\textit{paper}", *cells]) + r" \\")
-            csv_rows.append(["table1", subset, name, "paper", *vals, None, None])
+            raw: list[Any] = []
+            for v in vals:
+                raw += [v, None, None, None]
+            raw += [None] * 8 + [None, None, None]
+            csv_rows.append(["table1", subset, name, "paper", *raw])
         tex_rows.append(r"\midrule")
-    for run, s in zip(runs1, summaries, strict=True):
-        label = run.get("label") or s.get("run", {}).get("label") or Path(run["dir"]).name
-        cells, raw = our_row(s, subset, keys)
-        md_rows.append([label, "ours", *cells])
-        tex_rows.append(" & ".join([_tex_escape(label), "ours", *(_tex_escape(c) for c in cells)]) + r" \\")
-        csv_rows.append(["table1", subset, label, "ours", *raw])
-    notes = footnote(cfg, summaries)
+    for lr in loaded:
+        cells, raw = _our_cells(lr, subset, keys, intervals)
+        src = "ours (blind)" if lr.blind else "ours"
+        md_rows.append([lr.label, src, *cells])
+        tex_rows.append(" & ".join([_tex_escape(lr.label), src, *(_tex_escape(c) for c in cells)]) + r" \\")
+        csv_rows.append(["table1", subset, lr.label, src, *raw])
+    notes = footnote(cfg, loaded, keys, protocol)
+    datasets = sorted({str(r.summary.get("run", {}).get("dataset")) for r in loaded if r.summary.get("run", {}).get("dataset")})
+    if datasets:
+        notes.append("Ours evaluated on: " + ", ".join(datasets) + ".")
     title = f"Table 1: quantitative comparison ({subset} samples)"
     return {
         "md": _md(header, md_rows, title, notes, 2),
         "tex": _tex_wrap(_tex_head(["Method", "Source"]) + tex_rows, 2, title, "tab:main_results_ccot", notes),
-        "csv": _csv(["table", "subset", "method", "source", *keys, "n", "parse_failure_rate"], csv_rows),
+        "csv": _csv(["table", "subset", "method", "source", *_csv_header(keys, [])], csv_rows),
     }
 
 
 def build_table2(runs: Sequence[dict[str, Any]], cfg: dict[str, Any]) -> dict[str, str]:
     """Table 2: for each validation type, the variants (paper rows beside ours)."""
-    keys = metric_keys(cfg)
-    runs2 = [r for r in runs if 2 in r.get("tables", [1])]
-    summaries = [_load_summary(r) for r in runs2]
-    header = ["Validation Type", "Model Variant", "Source", *HEADERS, *EXTRA_HEADERS]
+    loaded = [LoadedRun(r) for r in runs if 2 in r.get("tables", [1])]
+    protocol = check_protocols(loaded, bool(cfg.get("allow_mixed_protocols", False)), "Table 2")
+    keys = metric_keys(cfg, [r.card for r in loaded])
+    intervals = bool(cfg.get("intervals", True))
+    header = ["Validation Type", "Model Variant", "Source", *HEADERS, *SAFETY_HEADERS, *EXTRA_HEADERS]
     md_rows, tex_rows, csv_rows = [], [], []
-    order = list(VARIANT_LABELS)
     for gi, subset in enumerate(cfg.get("table2_subsets", ["positive", "negative", "mixed"])):
         group: list[tuple[str, str, list[str], list[Any]]] = []
-        for variant in order:
+        for variant in VARIANT_LABELS:
             if cfg.get("published", True):
                 vals = PAPER_TABLE2[subset][variant]
-                group.append((VARIANT_LABELS[variant], "paper", [_paper_cell(v, k) for v, k in zip(vals, KINDS, strict=True)] + ["", ""],
-                              [*vals, None, None]))
-            for run, s in zip(runs2, summaries, strict=True):
-                if (run.get("variant") or s.get("variant")) != variant:
+                raw: list[Any] = []
+                for v in vals:
+                    raw += [v, None, None, None]
+                raw += [None] * 8 + [None, None, None]
+                group.append((VARIANT_LABELS[variant], "paper",
+                              [_paper_cell(v, k) for v, k in zip(vals, KINDS, strict=True)] + ["", "", "", ""], raw))
+            for lr in loaded:
+                if (lr.run.get("variant") or lr.summary.get("variant")) != variant:
                     continue
-                cells, raw = our_row(s, subset, keys)
-                label = run.get("label") or VARIANT_LABELS[variant]
-                group.append((label, "ours", cells, raw))
+                cells, raw = _our_cells(lr, subset, keys, intervals)
+                group.append((lr.run.get("label") or VARIANT_LABELS[variant], "ours", cells, raw))
         if gi:
             tex_rows.append(r"\midrule")
         for k, (label, source, cells, raw) in enumerate(group):
@@ -239,14 +418,14 @@ def build_table2(runs: Sequence[dict[str, Any]], cfg: dict[str, Any]) -> dict[st
             src = r"\textit{paper}" if source == "paper" else "ours"
             tex_rows.append(" & ".join([lead, _tex_escape(label), src, *(_tex_escape(c) for c in cells)]) + r" \\")
             csv_rows.append(["table2", subset, label, source, *raw])
-    notes = footnote(cfg, summaries)
+    notes = footnote(cfg, loaded, keys, protocol)
     notes.insert(2, "Negative samples: the paper's ground truth is the recorded crash path, so a larger L2 can mean a safer "
                     "deviation; use l2_prefix=l2_expert for that reading, l2_target for the labeller's safe target.")
     title = "Table 2: ablations under different validation settings"
     return {
         "md": _md(header, md_rows, title, notes, 3),
         "tex": _tex_wrap(_tex_head(["Validation Type", "Model Variant", "Source"]) + tex_rows, 3, title, "tab:ablation_ccot", notes),
-        "csv": _csv(["table", "subset", "variant", "source", *keys, "n", "parse_failure_rate"], csv_rows),
+        "csv": _csv(["table", "subset", "variant", "source", *_csv_header(keys, [])], csv_rows),
     }
 
 
@@ -268,7 +447,7 @@ def run(cfg: DictConfig) -> int:
     runs = c.get("runs") or []
     for r in runs:
         if "dir" not in r:
-            raise ValueError(f"tables: every run needs a 'dir' (an eval output folder), got {r}")
+            raise ValueError(f"tables: every run needs a 'dir' (an eval output folder, or a list of seed folders), got {r}")
         r["tables"] = [int(t) for t in r.get("tables", [1])]
     out = build_tables(runs, c, c["out_dir"])
     print(out["table1"]["md"])
