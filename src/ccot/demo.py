@@ -68,7 +68,9 @@ def run(cfg: DictConfig) -> int:
     runs = [
         f"{{dir: {d['baselines'] / 'oracle'}, label: 'Rule-based C-CoT oracle (baseline)', tables: [1, 2], variant: full}}",
         f"{{dir: {d['baselines'] / 'expert'}, label: 'Expert (recorded future)', tables: [1]}}",
-        f"{{dir: {d['baselines'] / 'constant_velocity'}, label: 'Constant velocity', tables: [1]}}",
+        f"{{dir: {d['baselines'] / 'ego_mlp'}, label: 'Ego-status MLP (blind)', tables: [1]}}",
+        f"{{dir: {d['baselines'] / 'constant_velocity'}, label: 'Constant velocity (blind)', tables: [1]}}",
+        f"{{dir: {d['baselines'] / 'constant_acceleration'}, label: 'Constant acceleration (blind)', tables: [1]}}",
         f"{{dir: {d['baselines'] / 'constant_speed'}, label: 'Constant speed along the path', tables: [1]}}",
         f"{{dir: {d['eval']}, label: 'Tiny random Qwen2.5-VL (pipeline check)', tables: [1]}}",
     ]

@@ -9,12 +9,12 @@ from ccot.labels.prompt import image_paths, messages_for_variant
 
 
 def test_qwen_family_keeps_the_prompt(by_name):
-    rec = by_name["pos_follow"]
+    rec = by_name["normal_expert"]
     assert prompt_messages(rec, "full", {"name": "qwen"}) == messages_for_variant(rec, "full", with_answer=False)
 
 
 def test_family_adaptations(by_name):
-    rec = by_name["pos_follow"]
+    rec = by_name["normal_expert"]
     base = messages_for_variant(rec, "wo_cf", with_answer=False)
     fam = {"name": "llava", "system_role": False, "max_images": 3, "extra_instruction": "JSON only."}
     msgs = adapt_messages(base, fam, rec, "wo_cf")
@@ -26,7 +26,7 @@ def test_family_adaptations(by_name):
 
 
 def test_vllm_messages_use_file_urls(by_name):
-    msgs = _vllm_messages(messages_for_variant(by_name["pos_follow"], "full", with_answer=False))
+    msgs = _vllm_messages(messages_for_variant(by_name["normal_expert"], "full", with_answer=False))
     urls = [it["image_url"]["url"] for m in msgs for it in m["content"] if it["type"] == "image_url"]
     assert len(urls) == 12 and all(u.startswith("file:///") for u in urls)
 
@@ -37,7 +37,7 @@ def test_vllm_backend_is_guarded(tmp_path, by_name):
     from ccot.eval.generate import generate_vllm
 
     with pytest.raises(ImportError, match="vLLM"):
-        generate_vllm([by_name["pos_follow"]], tmp_path / "g.jsonl", model="x")
+        generate_vllm([by_name["normal_expert"]], tmp_path / "g.jsonl", model="x")
 
 
 @pytest.fixture(scope="module")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import time
 
+import pytest
 from PIL import Image
 
 from ccot.config import compose
@@ -15,12 +16,16 @@ from ccot.labels.prompt import answer_text
 
 
 def test_prompt_histories_and_camera_paths(by_name):
-    ego, actors = prompt_histories(by_name["neg_cross"])
-    assert ego.shape == (16, 2) and list(actors) == [202]
-    assert actors[202][-1].tolist() == [16.0, -16.0]
-    cams = front_images_at_t(by_name["neg_cross"])
-    assert [c.split("/")[-2] for c in cams] == ["Camera_FrontLeft", "Camera_Front", "Camera_FrontRight"]
-    assert all(c.endswith("040.jpg") for c in cams)
+    rec = by_name["accident_leaf"]
+    ego, actors = prompt_histories(rec)
+    shown = {a["id"]: a["history"] for a in rec["inputs"]["actors"]}
+    assert ego.shape == (16, 2) and set(actors) == set(shown)
+    aid = next(iter(shown))
+    assert actors[aid][-1].tolist() == pytest.approx(shown[aid][-1], abs=0.01)
+    cams = front_images_at_t(rec)
+    assert [next(p for p in c.split("/") if p.startswith("Camera_")) for c in cams] == [
+        "Camera_FrontLeft", "Camera_Front", "Camera_FrontRight"]
+    assert all(c.endswith(f"{rec['frame']:03d}.jpg") for c in cams)
 
 
 def test_viz_writes_pngs_and_index(records, tmp_path):
@@ -49,9 +54,9 @@ def test_viz_writes_pngs_and_index(records, tmp_path):
     assert run(cfg) == 0
     assert time.time() - t0 < 20
     pngs = sorted(out.glob("*.png"))
-    assert len(pngs) == 4 and all(Image.open(p).size[0] > 500 for p in pngs)
+    assert len(pngs) == len(records) and all(Image.open(p).size[0] > 500 for p in pngs)
     index = (out / "index.html").read_text()
-    assert index.count("<tr>") == 5 and all(p.name in index for p in pngs)
+    assert index.count("<tr>") == len(records) + 1 and all(p.name in index for p in pngs)
     assert index.index(records[1]["id"]) < index.index(records[0]["id"])  # errors first
     _, s = score_generations(records, gens)
-    assert s["n"] == 4
+    assert s["n"] == len(records)
