@@ -37,8 +37,21 @@ def _arr(values: Sequence[Any]) -> np.ndarray:
     return np.asarray(values, dtype=np.float64)
 
 
-def metric_columns(rows: Sequence[dict[str, Any]], cfg: MetricsConfig) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """``{key: (num, den)}``, each (S,): the per-sample numerator and denominator of every summary key."""
+def metric_columns(rows: Sequence[dict[str, Any]], cfg: MetricsConfig,
+                   arrays: dict[str, np.ndarray] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``{key: (num, den)}``, each (S,): the per-sample numerator and denominator of every summary key.
+
+    Args:
+        arrays: the numeric per-sample values the scorer already holds as arrays (L2, collisions,
+            safety scores; NaN = absent), read instead of the rows.
+    """
+    arrays = arrays or {}
+
+    def column(key: str, default: float = np.nan) -> np.ndarray:
+        if key in arrays:
+            return np.asarray(arrays[key], dtype=np.float64)
+        return _arr([default if r.get(key) is None else r[key] for r in rows])
+
     s = len(rows)
     one = np.ones(s)
     expected = VARIANT_FIELDS[cfg.variant]
@@ -85,35 +98,33 @@ def metric_columns(rows: Sequence[dict[str, Any]], cfg: MetricsConfig) -> dict[s
     if rows and "meta_correct" in rows[0]:
         mean("meta_action_acc", [r["meta_correct"] for r in rows])
     # Trajectory: the planning samples (all, or VAD's full-future ones).
-    valid = _arr([(not cfg.require_full_future) or r.get("full_future", True) for r in rows])
+    full = column("full_future", 1.0)
+    valid = np.ones(s) if not cfg.require_full_future else (full > 0).astype(np.float64)
     cols["n_planning"] = (valid, one)
     parsed = _arr([r["trajectory_parsed"] for r in rows])
+
+    def present_mean(name: str, values: np.ndarray, weight: np.ndarray) -> None:
+        has = np.isfinite(values)
+        if has.any():
+            cols[name] = (np.where(has, values, 0.0) * weight, has * weight)
+
     for prefix in ("l2", "l2_target", "l2_expert"):
         for conv in cfg.l2_conventions:
             for h in cfg.horizons_s:
                 key = f"{prefix}_{conv}@{_fmt_h(h)}"
-                present = _arr([key in r for r in rows])
-                if not present.any():
-                    continue
-                v = _arr([r.get(key, 0.0) for r in rows])
-                cols[key] = (v * present * valid, present * valid)
+                v = column(key)
+                present_mean(key, v, valid)
                 if prefix == "l2":
-                    cols[f"{key}_parsed_only"] = (v * present * valid * parsed, present * valid * parsed)
+                    present_mean(f"{key}_parsed_only", v, valid * parsed)
     for h in cfg.horizons_s:
         for agg in ("any", "step", "mean"):
             key = f"coll_{agg}@{_fmt_h(h)}"
-            cols[key] = (_arr([r[key] for r in rows]) * valid, valid)
-    tc = _arr(["target_coll_any@3s" in r for r in rows])
-    if tc.any():
-        cols["target_coll_any@3s"] = (_arr([r.get("target_coll_any@3s", 0.0) for r in rows]) * tc, tc)
-    cols["n_actor_poses_extrapolated"] = (_arr([r["n_actor_poses_extrapolated"] for r in rows]), one)
+            cols[key] = (column(key) * valid, valid)
+    present_mean("target_coll_any@3s", column("target_coll_any@3s"), one)
+    cols["n_actor_poses_extrapolated"] = (column("n_actor_poses_extrapolated", 0.0), one)
     # Safety scores (records with rollout blocks; the mitigation score where it is defined).
     for key in SCORE_KEYS:
-        vals = [r.get(key) for r in rows]
-        den = _arr([v is not None for v in vals])
-        if den.any():
-            name = "plan_contact_rate" if key == "plan_contact" else key
-            cols[name] = (_arr([0.0 if v is None else v for v in vals]), den)
+        present_mean("plan_contact_rate" if key == "plan_contact" else key, column(key), one)
     if "mitigation" in cols:
         cols["n_mitigation_defined"] = (cols["mitigation"][1], one)
     return cols
@@ -138,13 +149,25 @@ def _masks(rows: Sequence[dict[str, Any]], cfg: MetricsConfig) -> tuple[dict[str
     return subsets, groups
 
 
+_PER_FIELD = ("field_acc/", "cf_acc/")
+_DIAGNOSTIC = ("schema_invalid_rate", "field_failure_rate", "implausible_trajectory_rate", "no_safe_leaf_rate",
+               "tree_consistency_when_any_safe")
+
+
+def bootstrapped(key: str) -> bool:
+    """Whether a summary key gets an interval: every table and headline number (not the counts, the
+    per-field accuracies and the diagnostics)."""
+    return not (key in COUNT_KEYS or key in _DIAGNOSTIC or key.startswith(_PER_FIELD) or key.endswith("_parsed_only"))
+
+
 def _bootstrap(num_g: np.ndarray, den_g: np.ndarray, samples: int, level: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Percentile intervals of ``sum(num) / sum(den)`` over scenario resamples: (keys,) lo and hi."""
     g = num_g.shape[0]
     rng = np.random.default_rng(seed)
     draws = rng.integers(0, g, size=(samples, g)) + (np.arange(samples) * g)[:, None]
     counts = np.bincount(draws.ravel(), minlength=samples * g).reshape(samples, g).astype(np.float64)  # (B, G)
-    num_b, den_b = counts @ num_g, counts @ den_g
+    both = counts @ np.concatenate([num_g, den_g], axis=1)  # one product for numerators and denominators
+    num_b, den_b = both[:, : num_g.shape[1]], both[:, num_g.shape[1]:]
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(den_b > 0, num_b / np.where(den_b > 0, den_b, 1.0), np.nan)
     alpha = (1.0 - level) / 2
@@ -155,8 +178,17 @@ def _bootstrap(num_g: np.ndarray, den_g: np.ndarray, samples: int, level: float,
     return lo, hi
 
 
+def headline(key: str) -> bool:
+    """The numbers a group's intervals cover: the tables' columns and the safety scores."""
+    return bootstrapped(key) and (key.startswith(("l2", "coll_", "pdm_")) or key in _HEADLINE)
+
+
+_HEADLINE = ("language_acc", "risk_acc", "risk_recall", "meta_action_acc", "parse_failure_rate", "mitigation",
+             "plan_contact_rate")
+
+
 def _subset_summary(cols: dict[str, tuple[np.ndarray, np.ndarray]], mask: np.ndarray, scenes: np.ndarray,
-                    cfg: MetricsConfig, seed_offset: int) -> tuple[dict[str, Any], dict[str, Any]]:
+                    cfg: MetricsConfig, seed_offset: int, boot=None) -> tuple[dict[str, Any], dict[str, Any]]:
     out: dict[str, Any] = {"n": int(mask.sum())}
     if not mask.any():
         return out, {}
@@ -176,7 +208,7 @@ def _subset_summary(cols: dict[str, tuple[np.ndarray, np.ndarray]], mask: np.nda
     den_g = np.zeros((names.size, len(keys)))
     np.add.at(num_g, inverse, num)
     np.add.at(den_g, inverse, den)
-    ratio_keys = [j for j, k in enumerate(keys) if k not in COUNT_KEYS]
+    ratio_keys = [j for j, k in enumerate(keys) if (boot or bootstrapped)(k)]
     b = cfg.bootstrap
     if b.samples and names.size:
         lo, hi = _bootstrap(num_g[:, ratio_keys], den_g[:, ratio_keys], b.samples, b.level, b.seed + seed_offset)
@@ -187,7 +219,8 @@ def _subset_summary(cols: dict[str, tuple[np.ndarray, np.ndarray]], mask: np.nda
     return out, stats
 
 
-def summarize(rows: Sequence[dict[str, Any]], cfg: MetricsConfig) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+def summarize(rows: Sequence[dict[str, Any]], cfg: MetricsConfig,
+              arrays: dict[str, np.ndarray] | None = None) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
     """``(subsets, groups, scene_stats)`` of scored rows (``score_error`` rows excluded by the caller).
 
     ``subsets``: positive / negative / mixed; ``groups``: target_source=..., time_to_impact=...
@@ -197,7 +230,7 @@ def summarize(rows: Sequence[dict[str, Any]], cfg: MetricsConfig) -> tuple[dict[
     rows = list(rows)
     if not rows:
         return {s: {"n": 0} for s in SUBSETS}, {}, {}
-    cols = metric_columns(rows, cfg)
+    cols = metric_columns(rows, cfg, arrays)
     scenes = np.array([str(r.get("scenario")) for r in rows], dtype=object)
     subset_masks, group_masks = _masks(rows, cfg)
     subsets, stats = {}, {}
@@ -205,7 +238,7 @@ def summarize(rows: Sequence[dict[str, Any]], cfg: MetricsConfig) -> tuple[dict[
         subsets[name], stats[name] = _subset_summary(cols, mask, scenes, cfg, k)
     groups = {}
     for k, (name, mask) in enumerate(group_masks.items()):
-        groups[name], _ = _subset_summary(cols, mask, scenes, cfg, 10 + k)
+        groups[name], _ = _subset_summary(cols, mask, scenes, cfg, 10 + k, headline)
     return subsets, groups, stats
 
 

@@ -22,6 +22,7 @@ and prints a compact table.
 
 from __future__ import annotations
 
+import gc
 import logging
 from pathlib import Path
 from typing import Any
@@ -171,6 +172,7 @@ def run(cfg: DictConfig) -> int:
         raise ValueError("ccot eval: set dataset=DIR (a ccot build output) or a records .jsonl file")
     mcfg = resolve_metrics(metrics_cfg_of(cfg))  # validated once, before any work
     records = load_records(cfg.dataset, cfg.split, cfg.get("limit"))
+    gc.freeze()  # the records live to the end: keep the cycle collector from rescanning their millions of objects
     stamp = None
     if cfg.get("generations"):
         gen_path = Path(cfg.generations)

@@ -15,6 +15,7 @@ Per-sample rows are written at full precision (orjson: shortest round-trip float
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
 import math
@@ -24,8 +25,6 @@ from pathlib import Path
 from typing import Any
 
 import orjson
-
-from ccot.jsonl import read_records
 
 STAMP_SUFFIX = ".stamp.json"
 
@@ -44,8 +43,33 @@ def load_records(dataset: str | Path, split: str = "val", limit: int | None = No
     if path.suffix == ".json":
         recs = json.loads(path.read_text(encoding="utf-8"))
     else:
-        recs = read_records(path)
+        recs = read_jsonl_records(path)
     return recs[: int(limit)] if limit else recs
+
+
+def read_jsonl_records(path: str | Path) -> list[dict[str, Any]]:
+    """The JSON objects of a JSONL file (orjson; the cycle collector paused while millions of small
+    objects are made, which is most of the time a records file takes to read otherwise).
+
+    Raises:
+        ValueError: a line is not valid JSON (file and line number named).
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        out = []
+        with open(path, "rb") as f:
+            for lineno, line in enumerate(f, 1):
+                if not line.strip():
+                    continue
+                try:
+                    out.append(orjson.loads(line))
+                except orjson.JSONDecodeError as exc:
+                    raise ValueError(f"{path}:{lineno}: not valid JSON ({exc})") from None
+        return out
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 @dataclass
@@ -235,8 +259,7 @@ def write_jsonl(path: str | Path, rows: Sequence[dict[str, Any]]) -> None:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     with p.open("wb") as f:
-        for row in rows:
-            f.write(orjson.dumps(row, option=_ORJSON) + b"\n")
+        f.write(b"".join(orjson.dumps(row, option=_ORJSON | orjson.OPT_APPEND_NEWLINE) for row in rows))
 
 
 def write_json(path: str | Path, obj: Any) -> None:
@@ -246,4 +269,5 @@ def write_json(path: str | Path, obj: Any) -> None:
 
 
 def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
-    return [json.loads(line) for line in Path(path).read_text(encoding="utf-8").splitlines() if line.strip()]
+    """The objects of a JSONL file (per-sample rows, records)."""
+    return read_jsonl_records(path)

@@ -300,7 +300,104 @@ def parse_object(obj: dict[str, Any], variant: str = "full") -> ParsedOutput:
     return out
 
 
+_LEAF_PAIRS = tuple(zip(LEAF_NAMES, LEAF_ORDER, strict=True))
+_RISK_EXACT = ("Safe", "Unsafe")
+
+
+def _number(value: Any) -> float | None:
+    """A finite JSON number as float (not a bool, not a string), else None."""
+    t = type(value)
+    if t is float:
+        return value if math.isfinite(value) else None
+    if t is int:
+        return float(value)
+    return None
+
+
+def _read_canonical(obj: dict[str, Any], expected: tuple[str, ...], out: ParsedOutput, max_abs_m: float) -> bool:
+    """Fast path of :func:`_read_fields` for an answer in the canonical form ``target_to_json`` writes
+    (exact keys, leaves in order, closed-vocabulary values as written, numbers as numbers): the same
+    fields the general reader gives, or False (nothing written) at the first deviation."""
+    fields: dict[str, Any] = {}
+    leaf_ttc: dict[str, float | None] = {}
+    critical_id = None
+    try:
+        if "scene.weather" in expected:
+            scene = obj["scene_description"]
+            for name, key in (("scene.weather", "weather"), ("scene.time_of_day", "time_of_day"),
+                              ("scene.road_layout", "road_layout")):
+                v = scene[key]
+                if type(v) is not str or (n := norm_text(v)) is None:
+                    return False
+                fields[name] = n
+        if "critical.category" in expected:
+            crit = obj["critical_objects"]
+            if type(crit) is not list:
+                return False
+            if not crit:
+                fields["critical.present"] = False
+                fields.update(dict.fromkeys(STAGE2))
+            else:
+                first = crit[0]
+                cat, pos, beh = first["category"], first["position"], first["behavior"]
+                dist = _number(first["distance_m"])
+                if type(cat) is not str or type(beh) is not str or pos not in POSITIONS or dist is None:
+                    return False
+                cat, beh = norm_text(cat), norm_text(beh)
+                if cat is None or beh is None:
+                    return False
+                idv = _number(first.get("id"))
+                critical_id = int(idv) if idv is not None and idv.is_integer() else None
+                fields.update({"critical.present": True, "critical.category": cat, "critical.position": pos,
+                               "critical.distance_m": dist, "critical.behavior": beh})
+        if "risk.level" in expected:
+            risk = obj["risk_estimation"]
+            if risk["level"] not in _RISK_EXACT:
+                return False
+            fields["risk.level"] = risk["level"]
+            fields["risk.min_ttc_s"] = _to_float(risk.get("min_ttc_s"))
+        if LEAF_NAMES[0] in expected:
+            leaves = obj["counterfactual_reasoning"]
+            if type(leaves) is not list or len(leaves) != len(LEAF_NAMES):
+                return False
+            for (name, (short, long)), leaf in zip(_LEAF_PAIRS, leaves, strict=True):
+                if leaf["short"] != short or leaf["long"] != long or leaf["outcome"] not in _RISK_EXACT:
+                    return False
+                fields[name] = leaf["outcome"]
+                leaf_ttc[name] = _to_float(leaf.get("min_ttc_s"))
+        plan = obj["action_planning"]
+        if "meta.short" in expected:
+            meta = plan["meta_action"]
+            if meta["short"] not in ACTIONS or meta["long"] not in ACTIONS:
+                return False
+            fields["meta.short"], fields["meta.long"] = meta["short"], meta["long"]
+        traj = plan["trajectory"]
+        if type(traj) is not list or len(traj) != NUM_WAYPOINTS:
+            return False
+        pts = []
+        for p in traj:
+            if type(p) is not list or len(p) != 2:
+                return False
+            x, y = _number(p[0]), _number(p[1])
+            if x is None or y is None or abs(x) > max_abs_m or abs(y) > max_abs_m:
+                return False
+            pts.append((x, y))
+        fields[TRAJECTORY] = pts
+    except (KeyError, TypeError, AttributeError):
+        return False
+    out.fields.update(fields)
+    out.leaf_min_ttc.update(leaf_ttc)
+    out.critical_id = critical_id
+    return True
+
+
 def _read_fields(obj: dict[str, Any], expected: tuple[str, ...], out: ParsedOutput, max_abs_m: float) -> None:
+    if _read_canonical(obj, expected, out, max_abs_m):
+        return
+    _read_general(obj, expected, out, max_abs_m)
+
+
+def _read_general(obj: dict[str, Any], expected: tuple[str, ...], out: ParsedOutput, max_abs_m: float) -> None:
 
     def section(key: str) -> dict[str, Any] | None:
         sec = obj.get(key)

@@ -26,6 +26,8 @@ Scores (docs/evaluation.md, "Safety scores"):
 
 from __future__ import annotations
 
+import itertools
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
@@ -152,12 +154,27 @@ class SafetyRecord:
     static: BoolArray  # (N,)
     agent: BoolArray  # (N,) a road user (not a static object)
     ids: npt.NDArray[np.int64]  # (N,)
-    bbox: FloatArray  # (N, 4) x_min, y_min, x_max, y_max of each actor's log replay after t (inf: never seen)
-    reach: FloatArray  # (N,) [m] half the diagonal of each actor's box
     expert_path: FloatArray  # (K+1, 2) the recorded path from the origin (progress reference)
     accident: bool  # an accident scene's window
     ref_contact_step: int  # first contact step (0 = t + 0.1 s) of the reference leaf, -1 none
     ref_impact_speed: float  # [m/s] its ego speed at that step (NaN without contact)
+
+
+def nested_floats(values: list, shape: tuple[int, ...]) -> FloatArray:
+    """A JSON nested list of numbers as an array of ``shape`` (``null`` -> NaN); the flat fast path
+    first, numpy's nested conversion where a ``null`` is met."""
+    try:
+        flat = np.fromiter(_chain(values, len(shape) - 1), dtype=np.float64)
+    except TypeError:
+        return np.array(values, dtype=np.float64).reshape(shape)
+    return flat.reshape(shape)  # a list of another shape raises ValueError (a score_error)
+
+
+def _chain(values: list, depth: int):
+    it = values
+    for _ in range(depth):
+        it = itertools.chain.from_iterable(it)
+    return it
 
 
 def prepare_safety(record: Mapping[str, Any], cfg: SafetyConfig) -> SafetyRecord:
@@ -177,7 +194,7 @@ def prepare_safety(record: Mapping[str, Any], cfg: SafetyConfig) -> SafetyRecord
     actors = np.empty((n, K + 1, 3))
     speed = np.full((n, K + 1), np.nan)
     if n:
-        actors[:, 1:] = np.array([a["rollout"] for a in counted], dtype=np.float64).reshape(n, K, 3)
+        actors[:, 1:] = nested_floats([a["rollout"] for a in counted], (n, K, 3))
         state = np.array([a.get("state_t") or nan4 for a in counted], dtype=np.float64).reshape(n, 4)
         actors[:, 0] = state[:, :3]
         speed[:, 0] = state[:, 3]
@@ -188,10 +205,7 @@ def prepare_safety(record: Mapping[str, Any], cfg: SafetyConfig) -> SafetyRecord
     static = np.array([bool(a.get("is_static")) for a in counted], dtype=bool)
     agent = np.array([a.get("category") in AGENT_CLASSES for a in counted], dtype=bool) & ~static
     sizes = np.array([a["size_m"][:2] for a in counted], dtype=np.float64).reshape(n, 2)
-    xy = np.round(actors[:, 1:, :2], ROUND_DECIMALS)
-    seen = ~np.isnan(xy)
-    bbox = np.concatenate([np.where(seen, xy, np.inf).min(axis=1), np.where(seen, xy, -np.inf).max(axis=1)], axis=1)
-    expert = np.concatenate([np.zeros((1, 2)), np.asarray(labels["expert_rollout"], dtype=np.float64)[:, :2]])
+    expert = np.concatenate([np.zeros((1, 2)), nested_floats(labels["expert_rollout"], (K, 3))[:, :2]])
     leaf = next(lf for lf in labels["leaves"] if (lf["short"], lf["long"]) == tuple(cfg.reference_leaf))
     ref_step, ref_speed = -1, float("nan")
     if not leaf["safe"] and leaf.get("min_ttc_s") is not None:
@@ -202,8 +216,7 @@ def prepare_safety(record: Mapping[str, Any], cfg: SafetyConfig) -> SafetyRecord
         ego_size=np.asarray(labels["ego_size_m"][:2], dtype=np.float64), margin_m=float(safety["margin_m"]),
         reactive=safety.get("reactive") == "idm", v0=float(labels["ego_speed_mps"] or 0.0), actors=actors,
         actor_speed=speed, sizes=sizes, follower=follower, static=static, agent=agent,
-        ids=np.array([int(a["id"]) for a in counted], dtype=np.int64), bbox=bbox,
-        reach=np.hypot(sizes[:, 0], sizes[:, 1]) / 2, expert_path=expert,
+        ids=np.array([int(a["id"]) for a in counted], dtype=np.int64), expert_path=expert,
         accident=bool(record.get("collision_scene")), ref_contact_step=ref_step, ref_impact_speed=ref_speed)
 
 
@@ -335,12 +348,15 @@ def judge_plans(records: Sequence[SafetyRecord], pose: FloatArray, speed: FloatA
     if counts.sum():
         used = [r for r in records if r.ids.size]
         flat = {name: np.concatenate([getattr(r, name) for r in used])
-                for name in ("actors", "sizes", "bbox", "reach", "follower", "actor_speed")}
+                for name in ("actors", "sizes", "follower", "actor_speed")}
         rec_of = np.repeat(np.arange(s_count), counts)
-        m = reach[rec_of] + flat["reach"]
-        bb = flat["bbox"]
-        near = ((bb[:, 2] >= lo[rec_of, 0] - m) & (bb[:, 0] <= hi[rec_of, 0] + m)
-                & (bb[:, 3] >= lo[rec_of, 1] - m) & (bb[:, 1] <= hi[rec_of, 1] + m))
+        m = reach[rec_of] + np.hypot(flat["sizes"][:, 0], flat["sizes"][:, 1]) / 2
+        xy = np.round(flat["actors"][:, 1:, :2], rnd)  # the log replay the contact test sees
+        seen = ~np.isnan(xy)
+        x_lo, y_lo = np.where(seen, xy, np.inf).min(axis=1).T  # an actor never seen: inf, never near
+        x_hi, y_hi = np.where(seen, xy, -np.inf).max(axis=1).T
+        near = ((x_hi >= lo[rec_of, 0] - m) & (x_lo <= hi[rec_of, 0] + m)
+                & (y_hi >= lo[rec_of, 1] - m) & (y_lo <= hi[rec_of, 1] + m))
         reactive = np.array([r.reactive for r in records], dtype=bool)[rec_of] & flat["follower"]
         q = np.flatnonzero(near | reactive)  # followers always take part
         ps = rec_of[q]
@@ -495,10 +511,34 @@ def _progress(records: Sequence[SafetyRecord], c: PlanContacts) -> tuple[FloatAr
     return np.maximum(s[:, 0], 0.0), np.where(flat, 0.0, np.maximum(s[:, 1], 0.0))
 
 
-def _savgol(y: FloatArray, window: int, order: int, deriv: int = 0) -> FloatArray:
-    from scipy.signal import savgol_filter
+@cache
+def savgol_operator(n: int, window: int, order: int, deriv: int = 0, delta: float = DT_S) -> FloatArray:
+    """(n, n) Savitzky-Golay smoothing / differentiating operator for series of ``n`` equally spaced
+    samples, as ``scipy.signal.savgol_filter(..., mode="interp")`` applies it (which NAVSIM's comfort
+    metrics call): each output is the ``deriv``-th derivative of the least-squares polynomial of degree
+    ``order`` over a window of ``window`` samples - in the interior the window around the sample (for an
+    even window: 3 samples before and 4 after, evaluated half a sample later, as scipy's kernel does),
+    for the first and last ``window // 2`` samples the first / last window, evaluated at the sample.
+    """
+    w = min(window, n)
+    half = w // 2
+    out = np.zeros((n, n))
+    for i in range(n):
+        if i < half:
+            start, at = 0, float(i)
+        elif i >= n - half:
+            start, at = n - w, float(i)
+        else:
+            start, at = (i - half, float(i)) if w % 2 else (i - half + 1, i + 0.5)
+        t = (np.arange(start, start + w) - at) * delta  # sample times relative to the evaluation point
+        vander = np.vander(t, order + 1, increasing=True)  # columns t^0 ... t^order
+        coef = np.linalg.pinv(vander)  # (order+1, w): polynomial coefficients from the samples
+        out[i, start:start + w] = math.factorial(deriv) * coef[deriv] if deriv <= order else 0.0
+    return out
 
-    return savgol_filter(y, window_length=min(window, y.shape[-1]), polyorder=order, deriv=deriv, delta=DT_S, axis=-1)
+
+def _savgol(y: FloatArray, window: int, order: int, deriv: int = 0) -> FloatArray:
+    return y @ savgol_operator(y.shape[-1], window, order, deriv).T
 
 
 def comfort(plans: TrackedPlans, b: ComfortBounds) -> BoolArray:

@@ -20,6 +20,7 @@ import dataclasses
 import gc
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +43,7 @@ from ccot.eval.parse import (
     parse_object,
 )
 from ccot.eval.protocol import MetricsConfig, metric_config_hash, protocol_card, resolve_metrics
-from ccot.eval.safety import SafetyRecord, prepare_safety, safety_scores
+from ccot.eval.safety import SCORE_KEYS, SafetyRecord, nested_floats, prepare_safety, safety_scores
 from ccot.idm import IDMParams
 from ccot.labels.rollout import FollowerRule
 
@@ -82,26 +83,6 @@ def truth_fields(record: Mapping[str, Any]) -> ParsedOutput:
     return parse_object(record["target"], "full")
 
 
-def _field_correct(name: str, pred: ParsedOutput, truth: ParsedOutput, cfg: MetricsConfig,
-                   synonyms: dict[str, dict[str, str]]) -> bool:
-    if name in pred.failures or name not in pred.fields:
-        return False
-    if name.startswith("critical."):
-        t_present, p_present = truth.fields.get("critical.present", False), pred.fields.get("critical.present", False)
-        if not t_present or not p_present:
-            return t_present == p_present  # "no critical object" right only when there is none
-        if name == "critical.distance_m":
-            return M.distance_correct(pred.fields[name], truth.fields.get(name), cfg.distance.abs_tol_m, cfg.distance.rel_tol)
-    key = name.split(".", 1)[1]
-    table = synonyms.get(key) or {}
-    p, t = pred.fields[name], truth.fields.get(name)
-    if isinstance(p, str):
-        p = table.get(p, p)
-    if isinstance(t, str):
-        t = table.get(t, t)
-    return t is not None and p == t
-
-
 # ----------------------------------------------------------------------------------------------
 # What each record contributes, prepared once per record and config
 
@@ -122,6 +103,7 @@ class PreparedRecord:
     full_future: bool  # the recorded ego future covers the horizon (VAD's fut_valid_flag)
     safety: SafetyRecord | None
     safety_error: str | None
+    truth_list: list[list[float]] | None = None  # the target trajectory as written in per_sample rows
 
 
 def prepare_record(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRecord:
@@ -150,7 +132,7 @@ def prepare_record(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRec
     counted = [a for a, k in zip(actors, keep, strict=True) if k]
     boxes = np.full((len(counted), NUM_WAYPOINTS, 5), np.nan)
     if counted:
-        boxes[..., :3] = np.array([a["poses"] for a in counted], dtype=np.float64).reshape(len(counted), NUM_WAYPOINTS, 3)
+        boxes[..., :3] = nested_floats([a["poses"] for a in counted], (len(counted), NUM_WAYPOINTS, 3))
         boxes[..., 3:] = np.array([a["size_m"][:2] for a in counted], dtype=np.float64)[:, None, :]
     n_ex = int(sum(sum(bool(e) for e in (a.get("extrapolated") or [])) for a in counted))
     tti = labels.get("time_to_impact_s")
@@ -172,7 +154,8 @@ def prepare_record(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRec
         truth_traj=None if tt is None else np.asarray(tt, dtype=np.float64),
         expert_traj=None if ef is None else np.asarray(ef, dtype=np.float64).reshape(NUM_WAYPOINTS, 2),
         times=times, ego_lw=ego_lw, actor_boxes=boxes, actor_ids=[a.get("id") for a in counted], n_extrapolated=n_ex,
-        full_future=int(labels.get("future_steps_extrapolated") or 0) == 0, safety=safety, safety_error=safety_error)
+        full_future=int(labels.get("future_steps_extrapolated") or 0) == 0, safety=safety, safety_error=safety_error,
+        truth_list=None if tt is None else [list(q) for q in tt])
 
 
 def prepare_records(records: Sequence[Mapping[str, Any]], cfg: Any = None) -> list[PreparedRecord | str]:
@@ -195,50 +178,78 @@ def prepare_records(records: Sequence[Mapping[str, Any]], cfg: Any = None) -> li
 # Per-sample text work
 
 
+@cache
+def _variant_plan(variant: str) -> dict[str, Any]:
+    """What a variant's rows hold, worked out once: scored names, their keys, stages, leaves."""
+    expected = VARIANT_FIELDS[variant]
+    names = tuple(n for n in expected if n != TRAJECTORY)
+    return {
+        "expected": expected,
+        "names": names,
+        "keys": tuple(n.split(".", 1)[1] for n in names),
+        "lang": tuple(n for n in expected if n in LANGUAGE_FIELDS),
+        "stages": tuple((s, tuple(n for n in ns if n in names), sum(n in names for n in ns)) for s, ns in STAGES.items()),
+        "leaves": tuple((n, n.split(".", 1)[1]) for n in LEAF_NAMES) if LEAF_NAMES[0] in expected else (),
+        "risk": "risk.level" in expected,
+        "meta": "meta.short" in expected,
+    }
+
+
 def _text_row(prep: PreparedRecord, text: str | None, cfg: MetricsConfig, synonyms) -> tuple[dict[str, Any], ParsedOutput]:
     """The row's fields that come from the text (parse, field verdicts, risk, meta-action, tree)."""
     variant = cfg.variant
-    expected = VARIANT_FIELDS[variant]
+    plan = _variant_plan(variant)
     pred = parse_generation(text, variant, cfg.max_abs_coordinate_m) if text is not None else ParsedOutput(
-        error="no generation for this record", failures={n: "no generation" for n in expected})
+        error="no generation for this record", failures={n: "no generation" for n in plan["expected"]})
     truth = prep.truth
+    pf, tf, failures = pred.fields, truth.fields, pred.failures
+    t_present, p_present = tf.get("critical.present", False), pf.get("critical.present", False)
+    d_abs, d_rel = cfg.distance.abs_tol_m, cfg.distance.rel_tol
     row: dict[str, Any] = dict(prep.meta)
     row["variant"] = variant
     row["parse"] = pred.to_dict() | {"generated": text is not None}
     row["generation"] = text
     fields: dict[str, dict[str, Any]] = {}
-    for name in expected:
-        if name == TRAJECTORY:
-            continue
-        fields[name] = {"pred": pred.fields.get(name), "truth": truth.fields.get(name),
-                        "correct": _field_correct(name, pred, truth, cfg, synonyms)}
+    correct: dict[str, bool] = {}
+    for name, key in zip(plan["names"], plan["keys"], strict=True):
+        p, t = pf.get(name), tf.get(name)
+        if name in failures or name not in pf:
+            ok = False
+        elif name.startswith("critical.") and (not t_present or not p_present):
+            ok = t_present == p_present  # "no critical object" right only when there is none
+        elif name == "critical.distance_m":
+            ok = M.distance_correct(p, t, d_abs, d_rel)
+        else:
+            table = synonyms.get(key)
+            pv = table.get(p, p) if table and isinstance(p, str) else p
+            tv = table.get(t, t) if table and isinstance(t, str) else t
+            ok = tv is not None and pv == tv
+        correct[name] = ok
+        fields[name] = {"pred": p, "truth": t, "correct": ok}
     row["fields"] = fields
-    lang = [n for n in expected if n in LANGUAGE_FIELDS]
-    row["lang_correct"] = sum(fields[n]["correct"] for n in lang)
-    row["lang_total"] = len(lang)
-    row["stage_correct"] = {s: [sum(fields[n]["correct"] for n in names if n in fields), sum(n in fields for n in names)]
-                            for s, names in STAGES.items()}
-    row["risk_truth"] = truth.fields.get("risk.level")
-    if "risk.level" in expected:
-        row["risk_pred"] = pred.fields.get("risk.level")
-        row["risk_correct"] = fields["risk.level"]["correct"]
-    row["meta_truth"] = [truth.fields.get("meta.short"), truth.fields.get("meta.long")]
-    if "meta.short" in expected:
-        p_meta = (pred.fields.get("meta.short"), pred.fields.get("meta.long"))
+    row["lang_correct"] = sum(correct[n] for n in plan["lang"])
+    row["lang_total"] = len(plan["lang"])
+    row["stage_correct"] = {s: [sum(correct[n] for n in ns), total] for s, ns, total in plan["stages"]}
+    row["risk_truth"] = tf.get("risk.level")
+    if plan["risk"]:
+        row["risk_pred"] = pf.get("risk.level")
+        row["risk_correct"] = correct["risk.level"]
+    row["meta_truth"] = [tf.get("meta.short"), tf.get("meta.long")]
+    if plan["meta"]:
+        p_meta = (pf.get("meta.short"), pf.get("meta.long"))
         row["meta_pred"] = list(p_meta)
-        row["meta_correct"] = fields["meta.short"]["correct"] and fields["meta.long"]["correct"]
-        if LEAF_NAMES[0] in expected:
-            safe_leaves = [n for n in LEAF_NAMES if pred.fields.get(n) == "Safe"]
-            row["model_safe_leaves"] = [n.split(".", 1)[1] for n in safe_leaves]
-            chosen = f"leaf.{p_meta[0]}-{p_meta[1]}" if None not in p_meta else None
-            row["tree_consistent"] = chosen is not None and chosen in safe_leaves
-    if LEAF_NAMES[0] in expected:
-        row["cf_correct"] = {n.split(".", 1)[1]: fields[n]["correct"] for n in LEAF_NAMES}
-    traj = pred.fields.get(TRAJECTORY)
+        row["meta_correct"] = correct["meta.short"] and correct["meta.long"]
+        if plan["leaves"]:
+            safe_leaves = [key for name, key in plan["leaves"] if pf.get(name) == "Safe"]
+            row["model_safe_leaves"] = safe_leaves
+            row["tree_consistent"] = None not in p_meta and f"{p_meta[0]}-{p_meta[1]}" in safe_leaves
+    if plan["leaves"]:
+        row["cf_correct"] = {key: correct[name] for name, key in plan["leaves"]}
+    traj = pf.get(TRAJECTORY)
     row["trajectory_parsed"] = traj is not None
     row["trajectory_implausible"] = pred.trajectory_implausible
-    row["trajectory_pred"] = [list(p) for p in traj] if traj is not None else None
-    row["trajectory_truth"] = prep.truth_traj.tolist() if prep.truth_traj is not None else None
+    row["trajectory_pred"] = [list(q) for q in traj] if traj is not None else None
+    row["trajectory_truth"] = prep.truth_list
     return row, pred
 
 
@@ -251,11 +262,15 @@ def _fmt_h(h: float) -> str:
 
 
 def _numeric(rows: list[dict[str, Any]], preps: list[PreparedRecord], preds: list[np.ndarray | None],
-             cfg: MetricsConfig, idm: IDMParams, rule: FollowerRule) -> None:
-    """L2, waypoint collisions and safety scores of every row, in one pass over all samples."""
+             cfg: MetricsConfig, idm: IDMParams, rule: FollowerRule) -> dict[str, np.ndarray]:
+    """L2, waypoint collisions and safety scores of every row, in one pass over all samples.
+
+    Returns the same numbers as (S,) arrays (NaN = absent), for the summary.
+    """
     s_count = len(rows)
+    arrays: dict[str, np.ndarray] = {}
     if not s_count:
-        return
+        return arrays
     parsed = np.array([p is not None for p in preds], dtype=bool)
     wp = np.zeros((s_count, NUM_WAYPOINTS, 2))  # "stationary" fallback of an unreadable trajectory
     for i, p in enumerate(preds):
@@ -280,6 +295,7 @@ def _numeric(rows: list[dict[str, Any]], preps: list[PreparedRecord], preds: lis
                         [M.l2_at_horizon(e, h, conv, t) for e, t in zip(err, times, strict=True)])
         err_l = err.tolist()
         val_l = {k: v.tolist() for k, v in vals.items()}
+        arrays.update({k: np.where(has, v, np.nan) for k, v in vals.items()})
         for i, row in enumerate(rows):
             if not has[i]:
                 continue
@@ -310,9 +326,15 @@ def _numeric(rows: list[dict[str, Any]], preps: list[PreparedRecord], preds: lis
     for h in cfg.horizons_s:
         for agg, v in M.collision_aggregates_batch(counted, h, times[0]).items():
             aggs[f"coll_{agg}@{_fmt_h(h)}"] = v.tolist()
+            arrays[f"coll_{agg}@{_fmt_h(h)}"] = v
     t3 = M.time_mask(times[0], 3.0)
     steps_l, masked_l = steps.tolist(), masked.tolist()
     target_any = target_steps[:, t3].any(axis=1).tolist() if target_steps is not None else None
+    has_truth = np.array([p.truth_traj is not None for p in preps])
+    if target_steps is not None:
+        arrays["target_coll_any@3s"] = np.where(has_truth, target_steps[:, t3].any(axis=1), np.nan)
+    arrays["n_actor_poses_extrapolated"] = np.array([p.n_extrapolated for p in preps], dtype=np.float64)
+    arrays["full_future"] = np.array([p.full_future for p in preps], dtype=np.float64)
     hit_ids: dict[int, list[list[Any]]] = {}
     for i, n, k in zip(*(a.tolist() for a in np.nonzero(hit & parsed[:, None, None])), strict=True):
         hit_ids.setdefault(i, [[] for _ in range(NUM_WAYPOINTS)])[k].append(preps[i].actor_ids[n])
@@ -335,6 +357,10 @@ def _numeric(rows: list[dict[str, Any]], preps: list[PreparedRecord], preds: lis
             rows[i]["safety_error"] = p.safety_error
     if ok:
         res = safety_scores([preps[i].safety for i in ok], wp[ok], parsed[ok], cfg.safety, idm, rule)
+        for key in SCORE_KEYS:
+            full = np.full(s_count, np.nan)
+            full[ok] = res[key]
+            arrays[key] = full
         lists = {k: v.tolist() for k, v in res.items()}
         for j, i in enumerate(ok):
             row = rows[i]
@@ -343,6 +369,7 @@ def _numeric(rows: list[dict[str, Any]], preps: list[PreparedRecord], preds: lis
                 row[key] = None if v != v else v  # NaN -> None (undefined)
             if row["plan_contact_actor_id"] is not None:
                 row["plan_contact_actor_id"] = int(row["plan_contact_actor_id"])
+    return arrays
 
 
 def _generations_dict(generations: Mapping[str, str] | Iterable[Mapping[str, Any]]) -> dict[str, str | None]:
@@ -418,10 +445,10 @@ def _score(records, generations, cfg, prepared, dataset, split, seeds, agents):
         good_preps.append(prep)
         traj = pred.fields.get(TRAJECTORY)
         good_preds.append(None if traj is None else np.asarray(traj, dtype=np.float64))
-    _numeric(good_rows, good_preps, good_preds, mcfg, idm_cfg, rule)
+    arrays = _numeric(good_rows, good_preps, good_preds, mcfg, idm_cfg, rule)
     ids = {r.get("id") for r in rows}
     n_extra = len(set(gens) - ids)
-    subsets, groups, scene_stats = summarize(good_rows, mcfg)
+    subsets, groups, scene_stats = summarize(good_rows, mcfg, arrays)
     n_ex = subsets["mixed"].get("n_actor_poses_extrapolated", 0)
     notes = [f"Other actors past a recording's end are extrapolated at constant velocity ({n_ex} extrapolated actor "
              "poses among the counted actors)."]
