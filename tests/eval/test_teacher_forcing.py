@@ -25,11 +25,11 @@ def test_prefixes_are_the_true_answer_up_to_each_stage(by_name):
 
 def test_teacher_forcing_run_on_the_tiny_model(tiny_model, records, tmp_path, capsys):
     from PIL import Image
+    from tests.eval.conftest import write_dataset
 
     from ccot.config import compose
     from ccot.eval.evaluate import run
     from ccot.eval.io import read_generations
-    from tests.eval.conftest import write_dataset
 
     recs = records[:2]
     for rec in recs:  # real image files for the record's paths
