@@ -46,7 +46,7 @@ def fresh_dataset(tmp: Path, scenarios: int, seed: int) -> Path:
 
     cfg = dataclasses.replace(SimConfig(), image_width=64, image_height=36, agents=("ego_vehicle",))
     simulate(tmp / "sim", num_scenarios=scenarios, seed=seed, progress=False, cfg=cfg)
-    build_dataset(compose("build", [f"data_root={tmp / 'sim'}", f"out_dir={tmp / 'data'}", "progress=false"]),
+    build_dataset(compose("build", [f"data_root={tmp / 'sim'}", f"dataset={tmp / 'data'}", "progress=false"]),
                   progress=False)
     return tmp / "data"
 

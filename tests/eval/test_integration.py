@@ -21,7 +21,7 @@ def built(tmp_path_factory):
     root = tmp_path_factory.mktemp("integration")
     cfg = dataclasses.replace(sim_config.SimConfig(), image_width=64, image_height=36, agents=("ego_vehicle",))
     sim_api.simulate(root / "sim", num_scenarios=6, seed=11, progress=False, cfg=cfg)
-    build.build_dataset(compose("build", [f"data_root={root / 'sim'}", f"out_dir={root / 'data'}", "progress=false"]),
+    build.build_dataset(compose("build", [f"data_root={root / 'sim'}", f"dataset={root / 'data'}", "progress=false"]),
                         progress=False)
     records = read_jsonl(root / "data" / "train.jsonl") + read_jsonl(root / "data" / "val.jsonl")
     assert records, "the builder wrote no windows"
