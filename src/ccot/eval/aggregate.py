@@ -204,6 +204,7 @@ def _subset_summary(cols: dict[str, tuple[np.ndarray, np.ndarray]], mask: np.nda
         else:
             out[k] = float(tot_n[j] / tot_d[j]) if tot_d[j] > 0 else None
     names, inverse = np.unique(scenes[mask].astype(str), return_inverse=True)
+    out["n_scenarios"] = int(names.size)  # the resampled units of the intervals
     num_g = np.zeros((names.size, len(keys)))
     den_g = np.zeros((names.size, len(keys)))
     np.add.at(num_g, inverse, num)

@@ -272,6 +272,18 @@ def footnote(cfg: dict[str, Any], runs: Sequence[LoadedRun], keys: Sequence[str]
     return lines
 
 
+def _scenario_note(runs: Sequence[LoadedRun], subsets: Sequence[str]) -> list[str]:
+    """How many scenarios the intervals resample; a warning where one scenario makes them degenerate."""
+    counts = sorted({int(s["subsets"].get(sub, {}).get("n_scenarios", 0)) for r in runs for s in r.summaries
+                     for sub in subsets if s["subsets"].get(sub, {}).get("n")})
+    if not counts:
+        return []
+    line = f"Intervals resample {counts[0]}" + (f"-{counts[-1]}" if counts[-1] != counts[0] else "") + " scenarios per row"
+    if counts[0] < 2:
+        line += "; with a single scenario an interval is degenerate ([x, x]): evaluate on more scenarios"
+    return [line + "."]
+
+
 def _md(header: Sequence[str], rows: Sequence[Sequence[str]], title: str, notes: Sequence[str], n_left: int) -> str:
     out = [f"**{title}**", "", "| " + " | ".join(header) + " |",
            "|" + "---|" * n_left + "---:|" * (len(header) - n_left)]
@@ -374,6 +386,7 @@ def build_table1(runs: Sequence[dict[str, Any]], cfg: dict[str, Any]) -> dict[st
         tex_rows.append(" & ".join([_tex_escape(lr.label), src, *(_tex_escape(c) for c in cells)]) + r" \\")
         csv_rows.append(["table1", subset, lr.label, src, *raw])
     notes = footnote(cfg, loaded, keys, protocol)
+    notes += _scenario_note(loaded, [subset])
     datasets = sorted({str(r.summary.get("run", {}).get("dataset")) for r in loaded if r.summary.get("run", {}).get("dataset")})
     if datasets:
         notes.append("Ours evaluated on: " + ", ".join(datasets) + ".")
@@ -419,6 +432,7 @@ def build_table2(runs: Sequence[dict[str, Any]], cfg: dict[str, Any]) -> dict[st
             tex_rows.append(" & ".join([lead, _tex_escape(label), src, *(_tex_escape(c) for c in cells)]) + r" \\")
             csv_rows.append(["table2", subset, label, source, *raw])
     notes = footnote(cfg, loaded, keys, protocol)
+    notes += _scenario_note(loaded, cfg.get("table2_subsets", ["positive", "negative", "mixed"]))
     notes.insert(2, "Negative samples: the paper's ground truth is the recorded crash path, so a larger L2 can mean a safer "
                     "deviation; use l2_prefix=l2_expert for that reading, l2_target for the labeller's safe target.")
     title = "Table 2: ablations under different validation settings"
