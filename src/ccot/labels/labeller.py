@@ -29,7 +29,7 @@ from pydantic.dataclasses import dataclass as pydantic_dataclass
 from ccot.config import STRICT_CONFIG, validate_config
 from ccot.constants import DT_S, NUM_WAYPOINTS, WAYPOINT_DT_S
 from ccot.data.types import CLASSES, VEHICLE_CLASSES, Scenario, ScenarioMeta
-from ccot.geometry import follow_path, path_arc_lengths, project_onto_paths, to_local_frame, wrap_angle
+from ccot.geometry import follow_path, path_arc_lengths, to_local_frame, wrap_angle
 from ccot.idm import IDMParams
 from ccot.labels.prompt import leaf_rule
 from ccot.labels.rollout import FollowerRule, RolloutOutcomes, WindowRollouts, rollout_outcomes
@@ -266,16 +266,22 @@ def _corridor_hits(w: WindowFacts, local_all: np.ndarray, reach_m: float, cfg: L
     """(C,) whether each candidate enters the ego's corridor within the horizon: its path ahead up
     to ``reach_m`` (extended straight), ``corridor_half_width_m`` to each side.
 
-    Checked every 0.2 s: no road vehicle crosses the 4 m wide corridor in 0.2 s.
+    Checked every 0.2 s (no road vehicle crosses the 4 m wide corridor in 0.2 s), against the
+    nearest point of the recorded path (10 Hz, well under 2 m apart) and its heading there.
     """
     s_path, keep = path_arc_lengths(w.path_local)
-    path_local = w.path_local[keep & (s_path <= reach_m + 1.0)]
-    if path_local.shape[0] < 2:  # a stopped ego or a recording that ends at t: straight ahead
-        path_local = np.array([[0.0, 0.0], [1.0, 0.0]])
-    pts = np.nan_to_num(local_all[:, ::2], nan=1e9)  # (C, 16, 2)
-    s, lat, _ = project_onto_paths(pts.reshape(1, -1, 2), path_local[None])
-    inside = (s >= 0) & (s <= reach_m) & (np.abs(lat) <= cfg.corridor_half_width_m)
-    return inside.reshape(pts.shape[:2]).any(axis=1)
+    sel = keep & (s_path <= reach_m + 1.0)
+    verts, s_v, yaw_v = w.path_local[sel], s_path[sel], w.path_yaw_local[sel]
+    if verts.shape[0] < 2:  # a stopped ego or a recording that ends at t: straight ahead
+        verts, s_v, yaw_v = np.zeros((1, 2)), np.zeros(1), np.zeros(1)
+    pts = np.nan_to_num(local_all[:, ::2], nan=1e9).reshape(-1, 2)  # (C * 16, 2)
+    d2 = (pts[:, None, 0] - verts[None, :, 0]) ** 2 + (pts[:, None, 1] - verts[None, :, 1]) ** 2
+    j = np.argmin(d2, axis=1)
+    rx, ry = pts[:, 0] - verts[j, 0], pts[:, 1] - verts[j, 1]
+    c, sn = np.cos(yaw_v[j]), np.sin(yaw_v[j])
+    along, lat = s_v[j] + rx * c + ry * sn, ry * c - rx * sn
+    inside = (along >= 0) & (along <= reach_m) & (np.abs(lat) <= cfg.corridor_half_width_m)
+    return inside.reshape(local_all.shape[0], -1).any(axis=1)
 
 
 def critical_stage(
