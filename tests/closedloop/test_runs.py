@@ -70,6 +70,8 @@ def test_tiny_model_drives_one_short_scenario_end_to_end(sim_root, tiny_model, t
     shown = {f"{f:03d}" for f in range(1, 16 + 5 * len(gens), 5)}
     assert {n.split("_")[0] for n in images} == shown and len(images) == 3 * len(shown)
     assert (out / "animations" / f"{short.scenario_type}__{short.name}.gif").is_file()
+    stamp = json.loads((out / "generations.jsonl.stamp.json").read_text())  # as ccot eval stamps its generations
+    assert stamp["settings"]["max_new_tokens"] == 16 and stamp["weights"]["model"] == str(tiny_model)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["protocol"]["policy"]["backend"] == "hf" and summary["groups"]["accident"]["n"] == 1
 

@@ -228,10 +228,21 @@ def make_policy(cfg: ClosedLoopConfig, out_dir: Path) -> Policy:
         return BaselinePolicy(cfg.policy)
     if cfg.policy == "custom":
         return CustomPolicy(str(cfg.custom_policy))
-    if cfg.model.backend == "vllm":
-        return VLLMModelPolicy(cfg.model, out_dir / "generations.jsonl")
-    return HFModelPolicy(cfg.model, out_dir / "generations.jsonl")
+    path = out_dir / "generations.jsonl"
+    return VLLMModelPolicy(cfg.model, path) if cfg.model.backend == "vllm" else HFModelPolicy(cfg.model, path)
+
+
+def claim_model_generations(mcfg: ModelConfig, path: Path) -> None:
+    """Stamp the generations file as ``ccot eval`` does (weights, variant, decoding settings): a run that
+    resumes into a file another model or setting wrote is refused instead of mixing two models' answers."""
+    from ccot.eval.io import claim_generations, generation_stamp
+
+    settings = {"backend": mcfg.backend, "family": dict(mcfg.family), "max_new_tokens": mcfg.max_new_tokens,
+                "min_pixels": mcfg.min_pixels, "max_pixels": mcfg.max_pixels, "dtype": mcfg.dtype,
+                "structured": mcfg.vllm.structured if mcfg.backend == "vllm" else False, "decoding": "greedy"}
+    claim_generations(path, generation_stamp(model=mcfg.model_path, adapter=mcfg.adapter, variant=mcfg.variant,
+                                             settings=settings))
 
 
 __all__ = ["BASELINE_OF", "BaselinePolicy", "CustomPolicy", "ExpertReplay", "HFModelPolicy", "Policy",
-           "VLLMModelPolicy", "make_policy", "read_plan"]
+           "VLLMModelPolicy", "claim_model_generations", "make_policy", "read_plan"]

@@ -44,7 +44,7 @@ from ccot.closedloop.animation import write_animation, write_index
 from ccot.closedloop.config import ClosedLoopConfig
 from ccot.closedloop.metrics import episode_metrics, summarize
 from ccot.closedloop.observe import Observer
-from ccot.closedloop.policies import Policy, make_policy, read_plan
+from ccot.closedloop.policies import Policy, claim_model_generations, make_policy, read_plan
 from ccot.closedloop.report import markdown, write_closed_loop_tables
 from ccot.closedloop.scenarios import ScenarioSpec, load_specs, read_manifest
 from ccot.closedloop.world import EpisodeTrace, World
@@ -54,7 +54,8 @@ from ccot.labels.labeller import LabellerConfig
 
 log = logging.getLogger(__name__)
 OWN_ENTRIES = ("run.json", "episodes", "animations", "images", "per_scenario.jsonl", "summary.json", "closed_loop.md",
-               "closed_loop.tex", "closed_loop.csv", "generations.jsonl", "closed_loop.log")
+               "closed_loop.tex", "closed_loop.csv", "generations.jsonl", "generations.jsonl.stamp.json",
+               "closed_loop.log")
 RUN_KEYS = ("overwrite", "progress", "out_dir")  # how and where it runs, not what it computes
 
 
@@ -304,6 +305,8 @@ def run_closed_loop(cfg: ClosedLoopConfig, *, resolved: dict[str, Any] | None = 
         policy = policy or make_policy(cfg, out)
         card = protocol_card(cfg, base, labeller, policy, manifest, specs)
         resumed = prepare_out_dir(out, {"config_hash": card["config_hash"], "config": base, "protocol": card}, cfg.overwrite)
+        if cfg.policy == "model":
+            claim_model_generations(cfg.model, out / "generations.jsonl")
         batches = [specs[i : i + cfg.batch_scenarios] for i in range(0, len(specs), cfg.batch_scenarios)]
         todo = [bt for bt in batches if not all(episode_path(out, s).is_file() for s in bt)]
         log_lines = [f"{time.strftime('%Y-%m-%d %H:%M:%S')} ccot closed-loop policy={cfg.policy} agents={cfg.agents} "
