@@ -13,6 +13,7 @@ runs:
   - {dir: outputs/baselines/ego_mlp, label: "Ego-status MLP (blind)", tables: [1]}
   - {dir: outputs/baselines/constant_velocity, label: "Constant velocity (blind)", tables: [1]}
   - {dir: outputs/baselines/constant_acceleration, label: "Constant acceleration (blind)", tables: [1]}
+closed_loop_runs: []        # ccot closed-loop output dirs: [{dir, label}], drawn as closed_loop.{md,tex,csv}
 out_dir: outputs/tables
 published: true            # print the paper's published rows beside ours
 intervals: true            # print each number's 95 % bootstrap interval (scenarios resampled)

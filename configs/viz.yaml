@@ -12,3 +12,4 @@ bev_range_m: [-20.0, 40.0, -30.0, 30.0]   # x_min, x_max, y_min, y_max in the eg
 show_leaves: true
 show_cameras: true
 show_tree: true       # the space-time panel of the meta-action tree beside the BEV
+closed_loop_dir: null  # a ccot closed-loop output dir: the index links its animations (animations/index.html)

@@ -56,3 +56,23 @@ def test_summary_groups_by_twin_and_class_and_the_table_shows_them():
     md = markdown([("oracle", summary)])
     assert "| oracle | reactive | accident | 2 | 50.0 | 50.0 | 2.50 | 0.70 |" in md
     assert csv_text([("oracle", summary)]).count("\n") == 4 and r"\toprule" in latex([("oracle", summary)])
+
+
+def test_ccot_tables_draws_closed_loop_runs_beside_the_paper_tables(tmp_path):
+    import json
+
+    from ccot.config import compose
+    from ccot.eval.tables import run as tables
+
+    runs = []
+    for name, collide in (("expert", True), ("oracle", False)):
+        rows = [_row("accident", collide, 0.0 if collide else 5.0, 0.7), _row("normal", False, 5.0, 1.0)]
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text(json.dumps({"policy": name, "agents": "reactive", **summarize(rows)}))
+        runs.append(f"{{dir: {tmp_path / name}, label: {name}}}")
+    out = tmp_path / "tables"
+    cfg = compose("tables", [f"out_dir={out}", "runs=[]", "require_blind_baselines=false",
+                             f"closed_loop_runs=[{', '.join(runs)}]"])
+    assert tables(cfg) == 0
+    md = (out / "closed_loop.md").read_text()
+    assert "| expert | reactive | accident | 1 | 100.0 |" in md and "| oracle | reactive | accident | 1 | 0.0 |" in md

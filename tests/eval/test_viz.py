@@ -64,3 +64,14 @@ def test_an_actor_behind_the_ego_projects_behind_the_path():
     path = np.column_stack([np.arange(1, 31) * 1.0, np.zeros(30)])
     lo, hi = path_occupancy(path, np.array([[-17.0, 0.0, 0.0]]), (4.0, 2.0), (2.3, 1.3))
     np.testing.assert_allclose([lo[0], hi[0]], [-17.0 - 2.0 - 2.3, -17.0 + 2.0 + 2.3])
+
+
+def test_index_links_closed_loop_animations(sim_build, tmp_path):
+    _, out, _ = sim_build
+    loop = tmp_path / "loop"
+    (loop / "animations").mkdir(parents=True)
+    (loop / "animations" / "index.html").write_text("<html></html>")
+    viz = tmp_path / "viz"
+    assert run(compose("viz", [f"dataset={out}", f"out_dir={viz}", "limit=1", f"closed_loop_dir={loop}"])) == 0
+    index = (viz / "index.html").read_text()
+    assert 'href="../loop/animations/index.html"' in index and "closed-loop animations" in index

@@ -467,4 +467,11 @@ def run(cfg: DictConfig) -> int:
     print(out["table1"]["md"])
     print(out["table2"]["md"])
     print(f"tables written to {c['out_dir']}/table{{1,2}}.{{md,tex,csv}}")
+    if c.get("closed_loop_runs"):  # ccot closed-loop summaries: their own table (a different protocol)
+        from ccot.closedloop.report import load_run, markdown, write_closed_loop_tables
+
+        loops = [load_run(r["dir"], r.get("label")) for r in c["closed_loop_runs"]]
+        write_closed_loop_tables(loops, c["out_dir"])
+        print(markdown(loops))
+        print(f"closed-loop table written to {c['out_dir']}/closed_loop.{{md,tex,csv}}")
     return 0

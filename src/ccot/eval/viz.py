@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import html
 import logging
+import os
 import random
 import re
 from pathlib import Path
@@ -270,8 +271,10 @@ def _safe_name(sample_id: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "__", sample_id) + ".png"
 
 
-def write_index(entries: list[tuple[dict[str, Any], dict[str, Any] | None, str]], out_dir: str | Path, title: str) -> Path:
-    """``index.html``: one table row per sample with its metrics, linking its PNG."""
+def write_index(entries: list[tuple[dict[str, Any], dict[str, Any] | None, str]], out_dir: str | Path, title: str,
+                closed_loop_dir: str | Path | None = None) -> Path:
+    """``index.html``: one table row per sample with its metrics, linking its PNG (and, with
+    ``closed_loop_dir``, the animations of a ``ccot closed-loop`` run)."""
     head = ["#", "id", "subset", "target", "risk pred / true", "meta pred / true", "L2 avg@1s", "L2 avg@3s",
             "coll any@3s", "parsed", "image"]
     rows = []
@@ -297,11 +300,19 @@ def write_index(entries: list[tuple[dict[str, Any], dict[str, Any] | None, str]]
         "table{border-collapse:collapse}</style></head><body>"
         f"<h2>{html.escape(title)}</h2><p>L2 'avg' = mean over waypoints &lt;= T; coll 'any' = any waypoint &lt;= T. "
         "Actors past a recording's end are extrapolated at constant velocity.</p>"
-        "<table><tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr>" + "".join(rows) + "</table></body></html>\n"
+        + (f'<p><a href="{html.escape(_relative(Path(closed_loop_dir) / "animations" / "index.html", out_dir))}">'
+           "closed-loop animations</a> (the ego driving under the policy, its plan at each replanning step)</p>"
+           if closed_loop_dir else "")
+        + "<table><tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr>" + "".join(rows) + "</table></body></html>\n"
     )
     path = Path(out_dir) / "index.html"
     path.write_text(doc, encoding="utf-8")
     return path
+
+
+def _relative(target: Path, start: str | Path) -> str:
+    """A link from ``start`` to ``target`` that survives moving both together."""
+    return os.path.relpath(Path(target).resolve(), Path(start).resolve())
 
 
 def select_samples(records: list[dict[str, Any]], rows: dict[str, dict[str, Any]], limit: int | None, select: str,
@@ -336,6 +347,7 @@ def run(cfg: DictConfig) -> int:
                     show_leaves=bool(cfg.show_leaves), show_cameras=bool(cfg.show_cameras),
                     show_tree=bool(cfg.get("show_tree", True)))
         entries.append((rec, rows.get(rec["id"]), name))
-    index = write_index(entries, out_dir, f"ccot viz: {cfg.get('eval_dir') or 'labels only'}")
+    index = write_index(entries, out_dir, f"ccot viz: {cfg.get('eval_dir') or 'labels only'}",
+                        closed_loop_dir=cfg.get("closed_loop_dir"))
     print(f"drew {len(entries)} samples -> {index}")
     return 0
