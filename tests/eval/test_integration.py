@@ -60,9 +60,9 @@ def test_baselines_on_built_records(built, tmp_path):
 def test_exact_rollouts_reproduce_the_labellers_verdicts(built):
     """The expert's and the leaves' own 0.1 s rollouts through the eval's contact test give the labels' verdicts."""
     from ccot.eval.protocol import SafetyConfig
-    from ccot.eval.safety import judge_plans, prepare_safety
+    from ccot.eval.safety import prepare_safety
     from ccot.idm import IDMParams
-    from ccot.labels.rollout import FollowerRule
+    from ccot.labels.rollout import FollowerRule, judge_plans
 
     _, records = built
     srs, poses, speeds, safe = [], [], [], []

@@ -20,8 +20,7 @@ from ccot.eval.safety import (
 )
 from ccot.eval.score import score_generations
 from ccot.idm import IDMParams
-from ccot.labels.labeller import LabellerConfig
-from ccot.labels.rollout import FollowerRule, record_rollouts, rollout_outcomes
+from ccot.labels.rollout import FollowerRule
 from ccot.labels.schema import LEAF_ORDER
 
 CFG = SafetyConfig()
@@ -51,23 +50,12 @@ def test_tracking_reproduces_the_leaf_rollouts(records):
     assert errs.max() < 0.4 and np.median(errs) < 0.05  # metres: the spline through 0.5 s samples of the leaf
 
 
-def test_contact_test_equals_the_labellers_rollout_outcomes(records):
-    """judge_plans (padded, pairs) == ccot.labels.rollout.rollout_outcomes on every plan, followers included."""
-    items = _plans_of(records, np.random.default_rng(0))
-    srs = [prepare_safety(rec, CFG) for rec, _ in items]
-    plans = track_waypoints(np.stack([p for _, p in items]), np.array([s.v0 for s in srs]))
-    ours = judge_plans(srs, plans.pose, plans.speed, IDMParams(), FollowerRule())
-    windows = [record_rollouts(rec["labels"], plans.pose[i][None], plans.speed[i][None]) for i, (rec, _) in enumerate(items)]
-    ref = rollout_outcomes(windows, LabellerConfig())
-    assert [o.contact_step[0] for o in ref] == ours.first_step.tolist()
-    assert [o.contact_actor[0] for o in ref] == ours.first_actor.tolist()
-    assert (ours.first_step >= 0).any() and (ours.first_step < 0).any()
-    # The followers' reactive poses equal the labeller's, step for step.
-    for i, o in enumerate(ref):
-        for j, f in enumerate(o.followers.tolist()):
-            q = np.flatnonzero((ours.pair_s == i) & (ours.pair_n == f))
-            assert q.size == 1
-            np.testing.assert_array_equal(ours.poses[q[0]], o.reactive[0, j])
+def test_the_safety_scores_judge_with_the_labellers_own_contact_test():
+    """One implementation: the evaluator's judge is the labeller's (ccot.labels.rollout.judge_plans)."""
+    import ccot.eval.safety as safety
+    import ccot.labels.rollout as rollout
+
+    assert safety.judge_plans is rollout.judge_plans and issubclass(safety.SafetyRecord, rollout.PlanActors)
 
 
 def test_tracked_leaves_keep_the_labellers_verdicts(records):

@@ -8,9 +8,8 @@ actors exactly as a counterfactual leaf did in the labeller (:mod:`ccot.labels.r
 counted actor replays its log (``labels.actors_future[].rollout``), the ego's followers react with
 IDM along their own logged path (``labels.safety.reactive=idm``), poses are rounded to 4 decimals,
 and the ego box grown by ``labels.safety.margin_m`` is tested against every actor box at each step
-t + 0.1 ... t + 3.0 s. :func:`judge_plans` runs that test for many samples in one padded pass
-(samples x actors x steps); its verdicts equal :func:`ccot.labels.rollout.rollout_outcomes` step for
-step (tests/eval/test_safety.py checks every window of fresh simulated sets).
+t + 0.1 ... t + 3.0 s: the labeller's own :func:`ccot.labels.rollout.judge_plans`, for many samples
+in one pass over the (sample, actor) pairs that can come near.
 
 Scores (docs/evaluation.md, "Safety scores"):
 
@@ -26,7 +25,6 @@ Scores (docs/evaluation.md, "Safety scores"):
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -38,9 +36,17 @@ import numpy.typing as npt
 
 from ccot.constants import DT_S, NUM_WAYPOINTS, ROLLOUT_STEPS, WAYPOINT_DT_S
 from ccot.eval.protocol import ComfortBounds, PDMConfig, SafetyConfig
-from ccot.geometry import boxes_overlap, follow_paths, project_onto_paths, wrap_angle
-from ccot.idm import IDMParams, follow_leaders
-from ccot.labels.rollout import ROUND_DECIMALS, FollowerRule
+from ccot.geometry import boxes_overlap, project_onto_paths, wrap_angle
+from ccot.idm import IDMParams
+from ccot.labels.rollout import (
+    FollowerRule,
+    PlanActors,
+    PlanContacts,
+    judge_plans,
+    nested_floats,
+    record_plan_actors,
+    step_speeds,
+)
 from ccot.labels.schema import LEAF_ORDER
 
 FloatArray = npt.NDArray[np.float64]
@@ -140,71 +146,32 @@ def track_waypoints(waypoints: FloatArray, v0: FloatArray, heading_min_speed_mps
 
 
 @dataclass
-class SafetyRecord:
-    """One record's actors and references for the contact test, ego frame at t."""
+class SafetyRecord(PlanActors):
+    """One record's actors (as the labeller judged its leaves against them) and the references
+    the scores need, ego frame at t."""
 
-    ego_size: FloatArray  # (2,) [m] l, w as the record stores them
-    margin_m: float  # labels.safety.margin_m
-    reactive: bool  # labels.safety.reactive == "idm"
-    v0: float  # [m/s] ego speed at t
-    actors: FloatArray  # (N, K+1, 3) state at t, then the log replay (NaN before an actor appears)
-    actor_speed: FloatArray  # (N, K+1) logged speeds of followers (NaN for the others)
-    sizes: FloatArray  # (N, 2)
-    follower: BoolArray  # (N,)
-    static: BoolArray  # (N,)
-    agent: BoolArray  # (N,) a road user (not a static object)
-    ids: npt.NDArray[np.int64]  # (N,)
-    expert_path: FloatArray  # (K+1, 2) the recorded path from the origin (progress reference)
-    accident: bool  # an accident scene's window
-    ref_contact_step: int  # first contact step (0 = t + 0.1 s) of the reference leaf, -1 none
-    ref_impact_speed: float  # [m/s] its ego speed at that step (NaN without contact)
-
-
-def nested_floats(values: list, shape: tuple[int, ...]) -> FloatArray:
-    """A JSON nested list of numbers as an array of ``shape`` (``null`` -> NaN); the flat fast path
-    first, numpy's nested conversion where a ``null`` is met."""
-    try:
-        flat = np.fromiter(_chain(values, len(shape) - 1), dtype=np.float64)
-    except TypeError:
-        return np.array(values, dtype=np.float64).reshape(shape)
-    return flat.reshape(shape)  # a list of another shape raises ValueError (a score_error)
-
-
-def _chain(values: list, depth: int):
-    it = values
-    for _ in range(depth):
-        it = itertools.chain.from_iterable(it)
-    return it
+    v0: float = 0.0  # [m/s] ego speed at t
+    static: BoolArray = None  # type: ignore[assignment]  # (N,) static props
+    agent: BoolArray = None  # type: ignore[assignment]  # (N,) a road user (not a static object)
+    ids: npt.NDArray[np.int64] = None  # type: ignore[assignment]  # (N,)
+    expert_path: FloatArray = None  # type: ignore[assignment]  # (K+1, 2) the recorded path from the origin
+    accident: bool = False  # an accident scene's window
+    ref_contact_step: int = -1  # first contact step (0 = t + 0.1 s) of the reference leaf, -1 none
+    ref_impact_speed: float = float("nan")  # [m/s] its ego speed at that step (NaN without contact)
 
 
 def prepare_safety(record: Mapping[str, Any], cfg: SafetyConfig) -> SafetyRecord:
-    """The contact-test inputs of a record (built by ``labeller=rollout``), as
-    :func:`ccot.labels.rollout.record_rollouts` reads them.
+    """The contact-test inputs of a record (built by ``labeller=rollout``,
+    :func:`ccot.labels.rollout.record_plan_actors`) and the scores' references.
 
     Raises:
         KeyError: the record lacks the rollout blocks (an older ccot or ``labeller=cv_ttc``).
     """
     labels = record["labels"]
-    safety = labels["safety"]
-    if safety.get("mode") != "rollout":
-        raise KeyError(f"labels.safety.mode is {safety.get('mode')!r}: safety scores need records of labeller=rollout")
+    base = record_plan_actors(labels)
     counted = [a for a in labels["actors_future"] if a.get("counted", True)]
-    n = len(counted)
-    nan4 = [np.nan] * 4
-    actors = np.empty((n, K + 1, 3))
-    speed = np.full((n, K + 1), np.nan)
-    if n:
-        actors[:, 1:] = nested_floats([a["rollout"] for a in counted], (n, K, 3))
-        state = np.array([a.get("state_t") or nan4 for a in counted], dtype=np.float64).reshape(n, 4)
-        actors[:, 0] = state[:, :3]
-        speed[:, 0] = state[:, 3]
-        for j, a in enumerate(counted):
-            if a.get("follower"):
-                speed[j] = a["speeds"]
-    follower = np.array([bool(a.get("follower")) for a in counted], dtype=bool)
     static = np.array([bool(a.get("is_static")) for a in counted], dtype=bool)
     agent = np.array([a.get("category") in AGENT_CLASSES for a in counted], dtype=bool) & ~static
-    sizes = np.array([a["size_m"][:2] for a in counted], dtype=np.float64).reshape(n, 2)
     expert = np.concatenate([np.zeros((1, 2)), nested_floats(labels["expert_rollout"], (K, 3))[:, :2]])
     leaf = next(lf for lf in labels["leaves"] if (lf["short"], lf["long"]) == tuple(cfg.reference_leaf))
     ref_step, ref_speed = -1, float("nan")
@@ -213,179 +180,11 @@ def prepare_safety(record: Mapping[str, Any], cfg: SafetyConfig) -> SafetyRecord
         roll = np.concatenate([np.zeros((1, 3)), np.asarray(leaf["rollout"], dtype=np.float64)])
         ref_speed = float(np.hypot(*(roll[ref_step + 1, :2] - roll[ref_step, :2])) / DT_S)
     return SafetyRecord(
-        ego_size=np.asarray(labels["ego_size_m"][:2], dtype=np.float64), margin_m=float(safety["margin_m"]),
-        reactive=safety.get("reactive") == "idm", v0=float(labels["ego_speed_mps"] or 0.0), actors=actors,
-        actor_speed=speed, sizes=sizes, follower=follower, static=static, agent=agent,
+        ego_size=base.ego_size, margin_m=base.margin_m, reactive=base.reactive, actors=base.actors,
+        actor_speed=base.actor_speed, sizes=base.sizes, follower=base.follower,
+        v0=float(labels["ego_speed_mps"] or 0.0), static=static, agent=agent,
         ids=np.array([int(a["id"]) for a in counted], dtype=np.int64), expert_path=expert,
         accident=bool(record.get("collision_scene")), ref_contact_step=ref_step, ref_impact_speed=ref_speed)
-
-
-# ----------------------------------------------------------------------------------------------
-# The contact test, over (sample, actor) pairs that can come near
-
-
-@dataclass
-class PlanContacts:
-    """Contacts of S tracked plans with their records' actors, steps 1 ... K (t + 0.1 ... t + 3 s).
-
-    Only (sample, actor) *pairs* that can come near the plan are kept (an actor whose log replay
-    stays farther than both boxes' reach plus the TTC look-ahead from the plan's bounding box
-    cannot touch it, and followers always take part), as ``rollout_outcomes`` keeps its "relevant"
-    actors; pair arrays are flat, ``pair_s`` / ``pair_n`` index sample and actor.
-    """
-
-    ego: FloatArray  # (S, K, 3) rounded ego poses
-    ego_boxes: FloatArray  # (S, K, 5) grown by each record's margin
-    speed: FloatArray  # (S, K) [m/s] ego speed over the step ending at each pose
-    pair_s: npt.NDArray[np.int64]  # (P,)
-    pair_n: npt.NDArray[np.int64]  # (P,)
-    poses: FloatArray  # (P, K, 3) rounded actor poses, followers as they react (NaN: absent)
-    boxes: FloatArray  # (P, K, 5)
-    start: FloatArray  # (P, 3) actor pose at t (NaN: absent)
-    hit: BoolArray  # (P, K) grown ego box overlaps the actor box
-    first_step: npt.NDArray[np.int64]  # (S,) first step in contact, -1 none
-    first_actor: npt.NDArray[np.int64]  # (S,) actor index touched first (lowest index at that step), -1 none
-
-
-def _ego_paths(ego_xy: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray, FloatArray]:
-    """Per sample, the path an ego trajectory runs along, as :func:`ccot.labels.rollout.record_rollouts`
-    builds it: its own points with repeated ones dropped (a point when it never moves, extended 1 m
-    along +x), padded far away; their cumulative arc lengths (padded with inf); and the arc length of
-    every trajectory point."""
-    s_count, k1 = ego_xy.shape[:2]
-    step = np.hypot(*np.moveaxis(np.diff(ego_xy, axis=1), -1, 0))  # (S, K)
-    arc = np.concatenate([np.zeros((s_count, 1)), np.cumsum(step, axis=1)], axis=1)
-    keep = np.concatenate([np.ones((s_count, 1), dtype=bool), step > 1e-6], axis=1)
-    order = np.argsort(~keep, axis=1, kind="stable")  # kept points first, in order
-    n_keep = keep.sum(axis=1)
-    verts = np.take_along_axis(ego_xy, order[..., None], axis=1)
-    single = n_keep < 2
-    if single.any():
-        verts[single, 1] = verts[single, 0] + np.array([1.0, 0.0])
-        n_keep = np.where(single, 2, n_keep)
-    slot = np.arange(k1)[None]
-    verts = np.where((slot < n_keep[:, None])[..., None], verts, 1e9)  # never nearest, never gathered
-    seg = np.hypot(*np.moveaxis(np.diff(verts, axis=1), -1, 0))
-    cum = np.concatenate([np.zeros((s_count, 1)), np.cumsum(seg, axis=1)], axis=1)
-    cum = np.where(slot < n_keep[:, None], cum, np.inf)
-    return verts, n_keep, cum, arc
-
-
-def _react(ego: FloatArray, ego_v: FloatArray, path: FloatArray, speed: FloatArray, half: FloatArray,
-           idm: IDMParams, rule: FollowerRule) -> FloatArray:
-    """IDM followers behind P ego plans (one follower per row): (P, K, 3) poses.
-
-    The same leader model as ``ccot.labels.rollout._react``: the plan's path vertices projected onto
-    the follower's logged path, interpolated by arc length; the ego leads where it lies on that path
-    within ``rule`` and heads the same way.
-    """
-    verts, n_keep, cum, arc = _ego_paths(ego[..., :2])
-    vs, vlat, vtan = project_onto_paths(verts, path[..., :2])  # (P, V)
-    a = arc[:, :-1]  # (P, K)
-    idx = (cum[:, None, :] <= a[..., None]).sum(axis=-1) - 1  # searchsorted(cum, a, "right") - 1
-    idx = np.clip(idx, 0, np.maximum(n_keep - 2, 0)[:, None])
-    v_max = verts.shape[1]
-    j1 = np.minimum(idx + 1, v_max - 1)
-    c0, c1 = np.take_along_axis(cum, idx, 1), np.take_along_axis(cum, j1, 1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        frac = np.clip(np.where(c1 > c0, (a - c0) / (c1 - c0), 0.0), 0.0, 1.0)
-
-    def at(values: FloatArray, k: npt.NDArray[np.int64]) -> FloatArray:
-        return np.take_along_axis(values, k, 1)
-
-    s = at(vs, idx) + frac * (at(vs, j1) - at(vs, idx))
-    lat = at(vlat, idx) + frac * (at(vlat, j1) - at(vlat, idx))
-    tangent = at(vtan, idx) + frac * wrap_angle(at(vtan, j1) - at(vtan, idx))
-    dyaw = wrap_angle(ego[:, :-1, 2] - tangent)
-    with np.errstate(invalid="ignore"):
-        on_path = (np.abs(lat) <= rule.lateral_m) & (np.abs(dyaw) <= np.radians(rule.heading_deg))
-    lead_s = np.where(on_path, s, np.nan)[:, None]  # (P, R=1, K)
-    lead_v = (ego_v[:, :-1] * np.cos(dyaw))[:, None]
-    p_count = ego.shape[0]
-    s_f, _ = follow_leaders(np.zeros((p_count, 1)), speed[:, :1], speed[:, None, :-1], lead_s, np.nan_to_num(lead_v),
-                            half[:, None], idm)
-    xy, yaw = follow_paths(path[..., :2], path[..., 2], s_f)  # (P, 1, K, 2), (P, 1, K)
-    return np.concatenate([xy, yaw[..., None]], axis=-1)[:, 0]
-
-
-def _overlaps(a: FloatArray, b: FloatArray) -> BoolArray:
-    """Box overlap with the bounding-circle pre-test of :func:`ccot.geometry.first_contact_step`."""
-    reach_a = np.hypot(a[..., 3], a[..., 4]) / 2
-    reach_b = np.hypot(b[..., 3], b[..., 4]) / 2
-    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
-    with np.errstate(invalid="ignore"):
-        near = dx * dx + dy * dy <= (reach_a + reach_b + 1e-6) ** 2  # NaN -> False
-    out = np.zeros(near.shape, dtype=bool)
-    idx = np.nonzero(near)
-    if idx[0].size:
-        out[idx] = boxes_overlap(a[idx], b[idx])
-    return out
-
-
-def _step_speeds(poses: FloatArray, start: FloatArray) -> FloatArray:
-    """(..., K) speed over the step ending at each pose [m/s]: |p_k - p_{k-1}| / dt, p_{-1} = ``start``."""
-    prev = np.concatenate([start[..., None, :2], poses[..., :-1, :2]], axis=-2)
-    d = poses[..., :2] - prev
-    return np.hypot(d[..., 0], d[..., 1]) / DT_S
-
-
-def judge_plans(records: Sequence[SafetyRecord], pose: FloatArray, speed: FloatArray, idm: IDMParams,
-                rule: FollowerRule, lookahead_s: float = 0.0) -> PlanContacts:
-    """The labeller's contact test of S plans (``pose`` (S, K+1, 3) from t, ``speed`` (S, K+1)),
-    sample s against ``records[s]``; pairs are kept within ``lookahead_s`` at the plan's top speed
-    (the TTC term's look-ahead) beyond the contact reach. See the module docstring."""
-    s_count = len(records)
-    rnd = ROUND_DECIMALS
-    ego_r = np.round(pose[:, 1:], rnd)
-    ego_size = np.stack([r.ego_size for r in records]) if s_count else np.zeros((0, 2))
-    margin = np.array([r.margin_m for r in records])
-    ego_boxes = np.concatenate([ego_r, np.broadcast_to((ego_size + 2.0 * margin[:, None])[:, None], (s_count, K, 2))], -1)
-    v_ego = _step_speeds(ego_r, np.zeros((s_count, 3)))
-    lo, hi = ego_r[..., :2].min(axis=1), ego_r[..., :2].max(axis=1)
-    reach = np.hypot(ego_boxes[:, 0, 3], ego_boxes[:, 0, 4]) / 2 + v_ego.max(axis=1, initial=0.0) * lookahead_s
-    counts = np.array([r.ids.size for r in records], dtype=np.int64)
-    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    if counts.sum():
-        used = [r for r in records if r.ids.size]
-        flat = {name: np.concatenate([getattr(r, name) for r in used])
-                for name in ("actors", "sizes", "follower", "actor_speed")}
-        rec_of = np.repeat(np.arange(s_count), counts)
-        m = reach[rec_of] + np.hypot(flat["sizes"][:, 0], flat["sizes"][:, 1]) / 2
-        xy = np.round(flat["actors"][:, 1:, :2], rnd)  # the log replay the contact test sees
-        seen = ~np.isnan(xy)
-        x_lo, y_lo = np.where(seen, xy, np.inf).min(axis=1).T  # an actor never seen: inf, never near
-        x_hi, y_hi = np.where(seen, xy, -np.inf).max(axis=1).T
-        near = ((x_hi >= lo[rec_of, 0] - m) & (x_lo <= hi[rec_of, 0] + m)
-                & (y_hi >= lo[rec_of, 1] - m) & (y_lo <= hi[rec_of, 1] + m))
-        reactive = np.array([r.reactive for r in records], dtype=bool)[rec_of] & flat["follower"]
-        q = np.flatnonzero(near | reactive)  # followers always take part
-        ps = rec_of[q]
-        pn = q - offsets[ps]
-        raw, sizes, react, fspeed = flat["actors"][q], flat["sizes"][q], reactive[q], flat["actor_speed"][q]
-    else:
-        ps = pn = np.zeros(0, dtype=np.int64)
-        raw, sizes, react, fspeed = np.zeros((0, K + 1, 3)), np.zeros((0, 2)), np.zeros(0, dtype=bool), np.zeros((0, K + 1))
-    p_count = ps.size
-    poses = np.round(raw[:, 1:], rnd)
-    if react.any():
-        f = np.flatnonzero(react)
-        half = (ego_size[ps[f], 0] + sizes[f, 0]) / 2
-        poses[f] = np.round(_react(pose[ps[f]], speed[ps[f]], raw[f], fspeed[f], half, idm, rule), rnd)
-    boxes = np.concatenate([poses, np.broadcast_to(sizes[:, None], (p_count, K, 2))], axis=-1)
-    hit = _overlaps(ego_boxes[ps], boxes)  # (P, K)
-    first = np.full(s_count, -1, dtype=np.int64)
-    first_actor = np.full(s_count, -1, dtype=np.int64)
-    touched = hit.any(axis=1)
-    if touched.any():
-        step = np.argmax(hit, axis=1)
-        t = np.flatnonzero(touched)
-        # Per sample: the earliest step, then the lowest actor index touching at it.
-        order = np.lexsort((pn[t], step[t], ps[t]))
-        t = t[order]
-        lead = np.concatenate([[True], ps[t][1:] != ps[t][:-1]])
-        first[ps[t][lead]] = step[t][lead]
-        first_actor[ps[t][lead]] = pn[t][lead]
-    return PlanContacts(ego_r, ego_boxes, v_ego, ps, pn, poses, boxes, raw[:, 0], hit, first, first_actor)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -420,7 +219,7 @@ def _at_fault_nc(records: Sequence[SafetyRecord], c: PlanContacts, p: PDMConfig)
     box = c.ego_boxes[s_i, step]
     act = c.boxes[t, step]
     v_ego = c.speed[s_i, step]
-    v_act = _step_speeds(c.poses[t], c.start[t])[np.arange(t.size), step]
+    v_act = step_speeds(c.poses[t], c.start[t])[np.arange(t.size), step]
     static = np.array([records[s].static[n] for s, n in zip(s_i.tolist(), n_i.tolist(), strict=True)], dtype=bool)
     agent = np.array([records[s].agent[n] for s, n in zip(s_i.tolist(), n_i.tolist(), strict=True)], dtype=bool)
     bearing = wrap_angle(np.arctan2(act[:, 1] - ego[:, 1], act[:, 0] - ego[:, 0]) - ego[:, 2])
@@ -452,7 +251,7 @@ def _ttc(c: PlanContacts, p: PDMConfig) -> FloatArray:
     # reaches plus what the projection and the actor move during the look-ahead.
     ego_xy = c.ego[c.pair_s, :, :2]
     gap = np.hypot(c.poses[..., 0] - ego_xy[..., 0], c.poses[..., 1] - ego_xy[..., 1])  # (P, K), NaN absent
-    a_speed = np.nan_to_num(_step_speeds(c.poses, c.start), nan=0.0)
+    a_speed = np.nan_to_num(step_speeds(c.poses, c.start), nan=0.0)
     reach = (np.hypot(c.ego_boxes[c.pair_s, 0, 3], c.ego_boxes[c.pair_s, 0, 4])
              + np.hypot(c.boxes[:, 0, 3], c.boxes[:, 0, 4])) / 2
     bound = reach + (c.speed[c.pair_s].max(axis=1) + a_speed.max(axis=1)) * (deltas[-1] + 1) * DT_S + 1e-6

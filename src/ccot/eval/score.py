@@ -43,9 +43,9 @@ from ccot.eval.parse import (
     parse_object,
 )
 from ccot.eval.protocol import MetricsConfig, metric_config_hash, protocol_card, resolve_metrics
-from ccot.eval.safety import SCORE_KEYS, SafetyRecord, nested_floats, prepare_safety, safety_scores
+from ccot.eval.safety import SCORE_KEYS, SafetyRecord, prepare_safety, safety_scores
 from ccot.idm import IDMParams
-from ccot.labels.rollout import FollowerRule
+from ccot.labels.rollout import FollowerRule, nested_floats
 
 SUBSETS = ("positive", "negative", "mixed")
 STAGES: dict[str, tuple[str, ...]] = {

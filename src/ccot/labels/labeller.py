@@ -413,22 +413,9 @@ def _window_rollouts(w: WindowFacts, ego: _EgoRollouts) -> WindowRollouts:
     """Stage-4 inputs of the contact test (:mod:`ccot.labels.rollout`)."""
     acts = w.scenario.actors
     vehicle = np.array([acts.categories[i] in VEHICLE_CLASSES for i in w.ai], dtype=bool)
-    # The path every rollout runs along: the recorded path from t (its repeated points dropped),
-    # cut after the farthest rollout point and extended straight up to it.
-    expert_local = ego.local[-1, :, :2]
-    expert_arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(expert_local, axis=0).T))])
-    arc = np.concatenate([ego.dist, expert_arc[None]])  # (10, K+1)
-    s_path, keep = path_arc_lengths(w.path_local)
-    pts, s_k, yaw_k = w.path_local[keep], s_path[keep], np.unwrap(w.path_yaw_local[keep])
-    far = float(arc.max())
-    vertices = pts[: int(np.searchsorted(s_k, far, side="right")) + 1]  # up to the first point beyond the farthest
-    if far >= s_k[-1] or vertices.shape[0] < 2:  # beyond the recording: straight on along the last yaw
-        d = max(far - s_k[-1], 0.0) + 1.0
-        vertices = np.vstack([vertices, pts[-1] + d * np.array([np.cos(yaw_k[-1]), np.sin(yaw_k[-1])])])
     return WindowRollouts(
         ego=ego.local, ego_speed=np.concatenate([ego.speed, np.hypot(*w.fut.ego_velocity.T)[None]]),
-        ego_size=np.round(w.ego_size, 4), ego_path=vertices, ego_arc=arc,
-        actors=w.a_local, actor_speed=np.hypot(w.a_v[..., 0], w.a_v[..., 1]), actor_size=np.round(w.a_size, 4),
+        ego_size=np.round(w.ego_size, 4), actors=w.a_local, actor_speed=np.hypot(w.a_v[..., 0], w.a_v[..., 1]), actor_size=np.round(w.a_size, 4),
         movable=w.a_now & ~acts.is_static[w.ai] & vehicle)
 
 

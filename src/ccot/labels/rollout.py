@@ -17,16 +17,22 @@ Its desired speed is its logged speed at each step; braking is bounded and it ne
 never exceeds its logged speed and never leaves its logged path (:mod:`ccot.idm`).
 
 Everything here is computed in the ego frame at t and rounded to 4 decimals *before* the contact
-test, so a record's own rounded rollouts reproduce its outcomes exactly. Many windows are judged
-in one call (:func:`rollout_outcomes`): the followers' search, the leader projections, the IDM
-steps and the contact tests are each one vectorised pass over all of them.
+test, so a record's own rounded rollouts reproduce its outcomes exactly.
+
+One implementation serves every caller: :func:`judge_plans` judges many independent ego plans,
+each against its own actors (:class:`PlanActors`), as one vectorised pass over the (plan, actor)
+pairs that can come near; the labeller (:func:`rollout_outcomes`: the 9 leaves and the expert of
+many windows), the evaluator's safety scores (a model's or a baseline's plan against a record's
+actors, :func:`record_plan_actors`) and the closed loop's followers all go through it, so a plan is
+judged exactly as a leaf is.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import itertools
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -34,15 +40,8 @@ from pydantic import Field
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
 from ccot.config import STRICT_CONFIG
-from ccot.constants import DT_S
-from ccot.geometry import (
-    contact_steps,
-    follow_paths,
-    grow_boxes,
-    project_onto_paths,
-    searchsorted_rows,
-    wrap_angle,
-)
+from ccot.constants import DT_S, ROLLOUT_STEPS
+from ccot.geometry import boxes_overlap, follow_paths, project_onto_paths, searchsorted_rows, wrap_angle
 from ccot.idm import IDMParams, follow_leaders
 
 FloatArray = npt.NDArray[np.float64]
@@ -65,6 +64,227 @@ class RolloutConfig(Protocol):
     follower: FollowerRule
 
 
+# ----------------------------------------------------------------------------------------------
+# The contact test of many plans
+
+
+@dataclass
+class PlanActors:
+    """What one plan is judged against: the ego's box and the actors, ego frame at t, steps 0 ... K."""
+
+    ego_size: FloatArray  # (2,) [m] length, width as the record stores them (4 decimals)
+    margin_m: float  # [m] the ego box grows by this on every side
+    reactive: bool  # the followers react with IDM (labels.safety.reactive == "idm")
+    actors: FloatArray  # (N, K+1, 3) the state at t, then the log replay (NaN where unknown)
+    actor_speed: FloatArray  # (N, K+1) [m/s] logged speeds (needed for the followers only, NaN elsewhere)
+    sizes: FloatArray  # (N, 2) [m]
+    follower: npt.NDArray[np.bool_]  # (N,) follows the ego in its lane (see the module docstring)
+
+
+@dataclass
+class PlanContacts:
+    """Contacts of S plans with their actors, steps 1 ... K (t + 0.1 ... t + T_p).
+
+    Only (plan, actor) *pairs* that can come near the plan are kept (an actor whose log replay
+    stays farther than both boxes' reach, plus an optional look-ahead, from the plan's bounding box
+    cannot touch it; followers always take part); pair arrays are flat, ``pair_s`` / ``pair_n``
+    index plan and actor.
+    """
+
+    ego: FloatArray  # (S, K, 3) rounded ego poses
+    ego_boxes: FloatArray  # (S, K, 5) grown by each plan's margin
+    speed: FloatArray  # (S, K) [m/s] ego speed over the step ending at each pose
+    pair_s: npt.NDArray[np.int64]  # (P,)
+    pair_n: npt.NDArray[np.int64]  # (P,)
+    poses: FloatArray  # (P, K, 3) rounded actor poses, followers as they react (NaN: absent)
+    boxes: FloatArray  # (P, K, 5)
+    start: FloatArray  # (P, 3) actor pose at t (NaN: absent)
+    reacting: npt.NDArray[np.bool_]  # (P,) the pair's actor is a follower reacting by IDM
+    hit: npt.NDArray[np.bool_]  # (P, K) grown ego box overlaps the actor box
+    first_step: npt.NDArray[np.int64]  # (S,) first step in contact, -1 none
+    first_actor: npt.NDArray[np.int64]  # (S,) actor touched first (lowest index at that step), -1 none
+    first_step_log_replay: npt.NDArray[np.int64]  # (S,) the same with every actor on its log
+
+
+def _first_contacts(hit: npt.NDArray[np.bool_], ps: npt.NDArray[np.int64], pn: npt.NDArray[np.int64],
+                    s_count: int) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Per plan, the earliest step in contact and the lowest actor index touching at it (-1 none)."""
+    first = np.full(s_count, -1, dtype=np.int64)
+    first_actor = np.full(s_count, -1, dtype=np.int64)
+    touched = hit.any(axis=1)
+    if touched.any():
+        step = np.argmax(hit, axis=1)
+        t = np.flatnonzero(touched)
+        t = t[np.lexsort((pn[t], step[t], ps[t]))]
+        lead = np.concatenate([[True], ps[t][1:] != ps[t][:-1]])
+        first[ps[t][lead]] = step[t][lead]
+        first_actor[ps[t][lead]] = pn[t][lead]
+    return first, first_actor
+
+
+def plan_paths(ego_xy: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray, FloatArray]:
+    """Per plan, the path it runs along: its own points with repeated ones dropped (a plan that
+    never moves: its point and one 1 m along +x), padded far away; their cumulative arc lengths
+    (padding repeats the last); the number of real vertices; and the arc length of every plan point.
+
+    Returns:
+        (vertices (S, K+1, 2), n_vertices (S,), vertex arc lengths (S, K+1), point arc lengths (S, K+1)).
+    """
+    s_count, k1 = ego_xy.shape[:2]
+    step = np.hypot(*np.moveaxis(np.diff(ego_xy, axis=1), -1, 0))  # (S, K)
+    arc = np.concatenate([np.zeros((s_count, 1)), np.cumsum(step, axis=1)], axis=1)
+    keep = np.concatenate([np.ones((s_count, 1), dtype=bool), step > 1e-6], axis=1)
+    order = np.argsort(~keep, axis=1, kind="stable")  # kept points first, in order
+    n_keep = keep.sum(axis=1)
+    verts = np.take_along_axis(ego_xy, order[..., None], axis=1)
+    single = n_keep < 2
+    if single.any():
+        verts[single, 1] = verts[single, 0] + np.array([1.0, 0.0])
+        n_keep = np.where(single, 2, n_keep)
+    slot = np.arange(k1)[None]
+    real = slot < n_keep[:, None]
+    verts = np.where(real[..., None], verts, 1e9)  # never nearest, never gathered
+    seg = np.hypot(*np.moveaxis(np.diff(verts, axis=1), -1, 0))
+    cum = np.concatenate([np.zeros((s_count, 1)), np.cumsum(np.where(real[:, 1:], seg, 0.0), axis=1)], axis=1)
+    return verts, n_keep, cum, arc
+
+
+def react(ego: FloatArray, ego_v: FloatArray, path: FloatArray, speed: FloatArray, half: FloatArray,
+          idm: IDMParams, rule: FollowerRule) -> FloatArray:
+    """IDM followers behind P ego plans, one follower per row: (P, K, 3) poses at steps 1 ... K.
+
+    The ego leads at each step where it lies on the follower's logged path (``path``, extended
+    straight) within ``rule``'s tolerances and heads the same way: the plan's own path vertices are
+    projected onto the follower's path once and each plan point is placed by its arc length.
+
+    Args:
+        ego: (P, K+1, 3) the plans from t; ego_v: (P, K+1) their speeds [m/s].
+        path: (P, K+1, 3) each follower's log replay from t; speed: (P, K+1) its logged speeds.
+        half: (P,) half the ego's length plus half the follower's [m].
+    """
+    verts, n_keep, cum, arc = plan_paths(ego[..., :2])
+    vs, vlat, vtan = project_onto_paths(verts, path[..., :2])  # (P, V)
+    a = arc[:, :-1]  # (P, K): the leader at steps 0 ... K-1 moves the follower over the next step
+    idx = np.minimum(searchsorted_rows(cum, a), np.maximum(n_keep - 2, 0)[:, None])
+    j1 = np.minimum(idx + 1, cum.shape[1] - 1)
+    c0, c1 = np.take_along_axis(cum, idx, 1), np.take_along_axis(cum, j1, 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.clip(np.where(c1 > c0, (a - c0) / (c1 - c0), 0.0), 0.0, 1.0)
+
+    def at(values: FloatArray, k: npt.NDArray[np.int64]) -> FloatArray:
+        return np.take_along_axis(values, k, 1)
+
+    s = at(vs, idx) + frac * (at(vs, j1) - at(vs, idx))
+    lat = at(vlat, idx) + frac * (at(vlat, j1) - at(vlat, idx))
+    tangent = at(vtan, idx) + frac * wrap_angle(at(vtan, j1) - at(vtan, idx))
+    dyaw = wrap_angle(ego[:, :-1, 2] - tangent)
+    with np.errstate(invalid="ignore"):
+        on_path = (np.abs(lat) <= rule.lateral_m) & (np.abs(dyaw) <= np.radians(rule.heading_deg))
+    lead_s = np.where(on_path, s, np.nan)[:, None]  # (P, 1, K)
+    lead_v = (ego_v[:, :-1] * np.cos(dyaw))[:, None]
+    p_count = ego.shape[0]
+    s_f, _ = follow_leaders(np.zeros((p_count, 1)), speed[:, :1], speed[:, None, :-1], lead_s, np.nan_to_num(lead_v),
+                            half[:, None], idm)
+    xy, yaw = follow_paths(path[..., :2], path[..., 2], s_f)  # (P, 1, K, 2), (P, 1, K)
+    return np.concatenate([xy, yaw[..., None]], axis=-1)[:, 0]
+
+
+def overlaps(a: FloatArray, b: FloatArray) -> npt.NDArray[np.bool_]:
+    """Box overlap (``ccot.geometry.boxes_overlap``) after a bounding-circle pre-test; NaN never overlaps."""
+    reach_a = np.hypot(a[..., 3], a[..., 4]) / 2
+    reach_b = np.hypot(b[..., 3], b[..., 4]) / 2
+    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    with np.errstate(invalid="ignore"):
+        near = dx * dx + dy * dy <= (reach_a + reach_b + 1e-6) ** 2  # NaN -> False
+    out = np.zeros(near.shape, dtype=bool)
+    idx = np.nonzero(near)
+    if idx[0].size:
+        out[idx] = boxes_overlap(a[idx], b[idx])
+    return out
+
+
+def step_speeds(poses: FloatArray, start: FloatArray) -> FloatArray:
+    """(..., K) speed over the step ending at each pose [m/s]: |p_k - p_{k-1}| / dt, p_{-1} = ``start``."""
+    prev = np.concatenate([start[..., None, :2], poses[..., :-1, :2]], axis=-2)
+    d = poses[..., :2] - prev
+    return np.hypot(d[..., 0], d[..., 1]) / DT_S
+
+
+def judge_plans(plans: Sequence[PlanActors], pose: FloatArray, speed: FloatArray, idm: IDMParams,
+                rule: FollowerRule, lookahead_s: float = 0.0) -> PlanContacts:
+    """The contact test of S plans, plan s (``pose[s]`` (K+1, 3) from t, ``speed[s]`` (K+1,)) against
+    ``plans[s]``'s actors, with the followers reacting to it (see the module docstring).
+
+    Args:
+        lookahead_s: keep the pairs within this look-ahead at the plan's top speed beyond the
+            contact reach (the evaluator's TTC term looks that far ahead of each pose).
+    """
+    s_count = len(plans)
+    rnd = ROUND_DECIMALS
+    k = pose.shape[1] - 1
+    ego_r = np.round(pose[:, 1:], rnd)
+    ego_size = np.stack([p.ego_size for p in plans]) if s_count else np.zeros((0, 2))
+    margin = np.array([p.margin_m for p in plans], dtype=np.float64)
+    ego_boxes = np.concatenate([ego_r, np.broadcast_to((ego_size + 2.0 * margin[:, None])[:, None], (s_count, k, 2))], -1)
+    v_ego = step_speeds(ego_r, np.zeros((s_count, 3)))
+    lo, hi = ego_r[..., :2].min(axis=1), ego_r[..., :2].max(axis=1)
+    reach = np.hypot(ego_boxes[:, 0, 3], ego_boxes[:, 0, 4]) / 2 + v_ego.max(axis=1, initial=0.0) * lookahead_s
+    counts = np.array([p.sizes.shape[0] for p in plans], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    if counts.sum():
+        # Each distinct actor block once (the labeller judges ten plans against one window's actors).
+        blocks: dict[int, int] = {}
+        for p in plans:
+            blocks.setdefault(id(p), len(blocks))
+        uniq = list({id(p): p for p in plans}.values())
+        flat = {name: np.concatenate([getattr(p, name) for p in uniq]) for name in ("actors", "sizes", "follower", "actor_speed")}
+        uniq_off = np.concatenate([[0], np.cumsum([p.sizes.shape[0] for p in uniq])[:-1]]).astype(np.int64)
+        rec_of = np.repeat(np.arange(s_count), counts)
+        src = np.concatenate([uniq_off[blocks[id(p)]] + np.arange(p.sizes.shape[0]) for p in plans])
+        sizes_all = flat["sizes"][src]
+        m = reach[rec_of] + np.hypot(sizes_all[:, 0], sizes_all[:, 1]) / 2
+        xy_u = np.round(flat["actors"][:, 1:, :2], rnd)  # the log replay the contact test sees
+        seen = ~np.isnan(xy_u)
+        x_lo_u, y_lo_u = np.where(seen, xy_u, np.inf).min(axis=1).T  # an actor never seen: inf, never near
+        x_hi_u, y_hi_u = np.where(seen, xy_u, -np.inf).max(axis=1).T
+        x_lo, y_lo, x_hi, y_hi = x_lo_u[src], y_lo_u[src], x_hi_u[src], y_hi_u[src]
+        near = ((x_hi >= lo[rec_of, 0] - m) & (x_lo <= hi[rec_of, 0] + m)
+                & (y_hi >= lo[rec_of, 1] - m) & (y_lo <= hi[rec_of, 1] + m))
+        reactive_plan = np.array([p.reactive for p in plans], dtype=bool)[rec_of]
+        reacting_all = reactive_plan & flat["follower"][src]
+        q = np.flatnonzero(near | reacting_all)  # followers always take part
+        ps = rec_of[q]
+        pn = q - offsets[ps]
+        raw, sizes, reacting, fspeed = flat["actors"][src[q]], sizes_all[q], reacting_all[q], flat["actor_speed"][src[q]]
+    else:
+        ps = pn = np.zeros(0, dtype=np.int64)
+        raw, sizes = np.zeros((0, k + 1, 3)), np.zeros((0, 2))
+        reacting, fspeed = np.zeros(0, dtype=bool), np.zeros((0, k + 1))
+    p_count = ps.size
+    log_poses = np.round(raw[:, 1:], rnd)
+    poses = log_poses.copy()
+    if reacting.any():
+        f = np.flatnonzero(reacting)
+        half = (ego_size[ps[f], 0] + sizes[f, 0]) / 2
+        poses[f] = np.round(react(pose[ps[f]], speed[ps[f]], raw[f], fspeed[f], half, idm, rule), rnd)
+    boxes = np.concatenate([poses, np.broadcast_to(sizes[:, None], (p_count, k, 2))], axis=-1)
+    hit = overlaps(ego_boxes[ps], boxes)  # (P, K)
+    first, first_actor = _first_contacts(hit, ps, pn, s_count)
+    if reacting.any():
+        hit_log = hit.copy()
+        f = np.flatnonzero(reacting)
+        hit_log[f] = overlaps(ego_boxes[ps[f]], np.concatenate([log_poses[f], boxes[f, :, 3:]], axis=-1))
+        first_log, _ = _first_contacts(hit_log, ps, pn, s_count)
+    else:
+        first_log = first
+    return PlanContacts(ego_r, ego_boxes, v_ego, ps, pn, poses, boxes, raw[:, 0], reacting, hit, first, first_actor,
+                        first_log)
+
+
+# ----------------------------------------------------------------------------------------------
+# The labeller's use: the leaves and the expert of many windows
+
+
 @dataclass
 class WindowRollouts:
     """One window's stage-4 inputs, ego frame at t, steps 0 ... K (t ... t + T_p).
@@ -75,13 +295,10 @@ class WindowRollouts:
     ego: FloatArray  # (R, K+1, 3) x, y, yaw
     ego_speed: FloatArray  # (R, K+1) [m/s]
     ego_size: FloatArray  # (2,) [m] length, width as the record stores them (4 decimals)
-    ego_path: FloatArray  # (V, 2) the path every ego rollout runs along (vertices, extended to the farthest)
-    ego_arc: FloatArray  # (R, K+1) [m] arc length of each rollout point along ``ego_path``
     actors: FloatArray  # (N, K+1, 3) log replay, NaN before an actor appears
     actor_speed: FloatArray  # (N, K+1) [m/s]
     actor_size: FloatArray  # (N, 2) [m] as the record stores them
     movable: npt.NDArray[np.bool_]  # (N,) vehicles, no static prop, present at t: may follow the ego
-    followers: npt.NDArray[np.int64] | None = None  # (F,) known followers (from a record); None: find them
 
 
 @dataclass
@@ -128,174 +345,103 @@ def find_followers(paths_xy: FloatArray, half_lengths: FloatArray, rule: Followe
                 & (np.abs(wrap_angle(-tangent)) <= np.radians(rule.heading_deg)) & (s - half_lengths <= rule.max_gap_m))
 
 
-def _react(windows: Sequence[WindowRollouts], rows: list[tuple[int, int]], half: FloatArray,
-           cfg: RolloutConfig) -> FloatArray:
-    """IDM rollouts of every (window, follower) row behind every ego rollout: (P, R, K, 3) poses.
-
-    Every ego rollout runs along one path, so the leader's place on a follower's path is found by
-    projecting that path's vertices once and interpolating by arc length (exact between vertices
-    up to where the projection changes segment, far below a centimetre at 10 Hz sampling).
-    """
-    p_count = len(rows)
-    ego = np.stack([windows[w].ego for w, _ in rows])  # (P, R, K+1, 3)
-    ego_v = np.stack([windows[w].ego_speed for w, _ in rows])  # (P, R, K+1)
-    path_f = np.stack([windows[w].actors[n] for w, n in rows])  # (P, K+1, 3) the follower's log replay
-    speed = np.stack([windows[w].actor_speed[n] for w, n in rows])  # (P, K+1)
-    _, r_count, k1 = ego_v.shape
-    v_max = max(windows[w].ego_path.shape[0] for w, _ in rows)
-    vertices = np.full((p_count, v_max, 2), 1e9)  # padding far away: never nearest, never gathered
-    cum = np.empty((p_count, v_max))  # arc length of each vertex along the ego's path (padding: the last)
-    for p, (w, _) in enumerate(rows):
-        path = windows[w].ego_path
-        vertices[p, : path.shape[0]] = path
-        cum[p, : path.shape[0]] = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
-        cum[p, path.shape[0]:] = cum[p, path.shape[0] - 1]
-    vs, vlat, vtan = project_onto_paths(vertices, path_f[..., :2])  # (P, V)
-    arc = np.stack([windows[w].ego_arc for w, _ in rows])[:, :, :-1]  # (P, R, K)
-    n_vert = np.array([windows[w].ego_path.shape[0] for w, _ in rows])
-    idx = np.minimum(searchsorted_rows(cum, arc), np.maximum(n_vert - 2, 0)[:, None, None])
-    rows_i = np.arange(p_count)[:, None, None]
-    j1 = np.minimum(idx + 1, v_max - 1)
-    c0, c1 = cum[rows_i, idx], cum[rows_i, j1]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        frac = np.clip(np.where(c1 > c0, (arc - c0) / (c1 - c0), 0.0), 0.0, 1.0)
-    s = vs[rows_i, idx] + frac * (vs[rows_i, j1] - vs[rows_i, idx])
-    lat = vlat[rows_i, idx] + frac * (vlat[rows_i, j1] - vlat[rows_i, idx])
-    tangent = vtan[rows_i, idx] + frac * wrap_angle(vtan[rows_i, j1] - vtan[rows_i, idx])
-    dyaw = wrap_angle(ego[:, :, :-1, 2] - tangent)
-    with np.errstate(invalid="ignore"):
-        on_path = (np.abs(lat) <= cfg.follower.lateral_m) & (np.abs(dyaw) <= np.radians(cfg.follower.heading_deg))
-    lead_s = np.where(on_path, s, np.nan)
-    lead_v = ego_v[:, :, :-1] * np.cos(dyaw)
-    desired = np.broadcast_to(speed[:, None, :-1], lead_s.shape)
-    s_f, _ = follow_leaders(np.zeros((p_count, r_count)), np.broadcast_to(speed[:, :1], (p_count, r_count)), desired,
-                            lead_s, np.nan_to_num(lead_v), np.broadcast_to(half[:, None], (p_count, r_count)), cfg.idm)
-    xy, yaw = follow_paths(path_f[..., :2], path_f[..., 2], s_f)  # (P, R, K, 2), (P, R, K)
-    return np.concatenate([xy, yaw[..., None]], axis=-1)
-
-
-def rollout_outcomes(windows: Sequence[WindowRollouts], cfg: RolloutConfig) -> list[RolloutOutcomes]:
-    """Contacts of every ego rollout with the actors (log replay, followers reacting), for many windows."""
-    rnd = ROUND_DECIMALS
-    ego = [np.round(w.ego[:, 1:], rnd) for w in windows]
-    actors = [np.round(w.actors[:, 1:], rnd) for w in windows]
-    # Followers of all windows in one pass (every log replay has K+1 points).
-    rows: list[tuple[int, int]] = []
-    if cfg.reactive == "idm":
-        rows = [(wi, int(n)) for wi, w in enumerate(windows) if w.followers is not None for n in w.followers]
-        cand = [(wi, int(n)) for wi, w in enumerate(windows) if w.followers is None for n in np.flatnonzero(
-            w.movable & (w.actors[:, 0, 0] < 0)
-            & (np.hypot(w.actors[:, 0, 0], w.actors[:, 0, 1]) <= cfg.follower.max_gap_m + cfg.follower.lateral_m
-               + (w.ego_size[0] + w.actor_size[:, 0]) / 2))]
-        if cand:
-            half = np.array([(windows[wi].ego_size[0] + windows[wi].actor_size[n, 0]) / 2 for wi, n in cand])
-            follows = find_followers(np.stack([windows[wi].actors[n, :, :2] for wi, n in cand]), half, cfg.follower)
-            rows += [c for c, f in zip(cand, follows, strict=True) if f]
-        rows.sort()
-        half = np.array([(windows[wi].ego_size[0] + windows[wi].actor_size[n, 0]) / 2 for wi, n in rows])
-    reactive_rows = np.round(_react(windows, rows, half, cfg), rnd) if rows else None
-    # Contact tests of all windows in one pass: every (window, rollout, actor) pair's first contact
-    # with the actors on their log, then the followers again in their reactive motion. Only actors
-    # that come near the ego's rollouts (their bounding box grown by both boxes' reach) are tested.
-    shapes = {e.shape for e in ego}
-    if len(shapes) > 1:
-        raise ValueError(f"rollout_outcomes: every window needs the same number of rollouts and steps, got {shapes}")
-    w_count = len(windows)
-    r_count, k = ego[0].shape[:2] if ego else (0, 0)
-    ego_arr = np.stack(ego) if ego else np.zeros((0, 0, 0, 3))
-    sizes = np.stack([np.broadcast_to(w.ego_size, (r_count, k, 2)) for w in windows]) if ego else np.zeros((0, 0, 0, 2))
-    ego_boxes = grow_boxes(np.concatenate([ego_arr, sizes], axis=-1), cfg.margin_m)  # (W, R, K, 5)
-    followers_of: dict[int, list[int]] = {}
-    for p, (wi, _) in enumerate(rows):
-        followers_of.setdefault(wi, []).append(p)
-    relevant: list[np.ndarray] = []
-    for wi, w in enumerate(windows):
-        reach = np.hypot(*ego_boxes[wi, 0, 0, 3:5]) / 2 + (np.hypot(w.actor_size[:, 0], w.actor_size[:, 1]) / 2)[:, None]
-        lo, hi = ego_arr[wi, ..., :2].min(axis=(0, 1)), ego_arr[wi, ..., :2].max(axis=(0, 1))
-        with np.errstate(invalid="ignore"):
-            near = ((actors[wi][..., 0] >= lo[0] - reach) & (actors[wi][..., 0] <= hi[0] + reach)
-                    & (actors[wi][..., 1] >= lo[1] - reach) & (actors[wi][..., 1] <= hi[1] + reach)).any(axis=1)
-        relevant.append(np.flatnonzero(near))
-    n_max = max((r.size for r in relevant), default=0)
-    log_boxes = np.full((w_count, n_max, k, 5), np.nan)
-    for wi, w in enumerate(windows):
-        idx = relevant[wi]
-        log_boxes[wi, :idx.size, :, :3] = actors[wi][idx]
-        log_boxes[wi, :idx.size, :, 3:] = w.actor_size[idx, None, :]
-    pair_log = contact_steps(ego_boxes, log_boxes)  # (W, R, N_max), K = never
-    pair = pair_log.copy()
-    if rows:
-        own = np.stack([ego_boxes[wi] for wi, _ in rows])  # (P, R, K, 5)
-        fol = np.concatenate([reactive_rows, np.broadcast_to(
-            np.stack([windows[wi].actor_size[n] for wi, n in rows])[:, None, None, :], reactive_rows.shape[:3] + (2,))],
-            axis=-1)  # (P, R, K, 5)
-        fol_steps = contact_steps(own.reshape(-1, 1, k, 5), fol.reshape(-1, 1, k, 5)).reshape(len(rows), r_count)
-        for p, (wi, n) in enumerate(rows):
-            slot = np.flatnonzero(relevant[wi] == n)
-            if slot.size:
-                pair[wi, :, slot[0]] = fol_steps[p]
-            else:  # far from every log-replay position: reactive motion stays behind its log
-                relevant[wi] = np.append(relevant[wi], n)
-                pair = np.concatenate([pair, np.full((w_count, r_count, 1), k, dtype=np.int64)], axis=2)
-                pair_log = np.concatenate([pair_log, np.full((w_count, r_count, 1), k, dtype=np.int64)], axis=2)
-                pair[wi, :, relevant[wi].size - 1] = fol_steps[p]
-    out = []
-    for wi in range(w_count):
-        n = relevant[wi].size
-        first, first_log = pair[wi, :, :n].min(axis=1, initial=k), pair_log[wi, :, :n].min(axis=1, initial=k)
-        which = np.argmin(pair[wi, :, :n], axis=1) if n else np.zeros(r_count, dtype=np.int64)
-        touched = first < k
-        ps = followers_of.get(wi, [])
-        out.append(RolloutOutcomes(
-            ego=ego[wi], actors=actors[wi], followers=np.array([rows[p][1] for p in ps], dtype=np.int64),
-            reactive=np.stack([reactive_rows[p] for p in ps], axis=1) if ps else np.zeros((r_count, 0, k, 3)),
-            contact_step=np.where(touched, first, -1),
-            contact_actor=np.where(touched, relevant[wi][which] if n else -1, -1),
-            contact_step_log_replay=np.where(first_log < k, first_log, -1)))
+def window_followers(windows: Sequence[WindowRollouts], rule: FollowerRule) -> list[npt.NDArray[np.bool_]]:
+    """Per window, (N,) which actors follow the ego: one :func:`find_followers` pass for all windows."""
+    out = [np.zeros(w.actor_size.shape[0], dtype=bool) for w in windows]
+    cand = [(wi, int(n)) for wi, w in enumerate(windows) for n in np.flatnonzero(
+        w.movable & (w.actors[:, 0, 0] < 0)
+        & (np.hypot(w.actors[:, 0, 0], w.actors[:, 0, 1]) <= rule.max_gap_m + rule.lateral_m
+           + (w.ego_size[0] + w.actor_size[:, 0]) / 2))]
+    if cand:
+        half = np.array([(windows[wi].ego_size[0] + windows[wi].actor_size[n, 0]) / 2 for wi, n in cand])
+        follows = find_followers(np.stack([windows[wi].actors[n, :, :2] for wi, n in cand]), half, rule)
+        for (wi, n), f in zip(cand, follows, strict=True):
+            out[wi][n] = f
     return out
 
 
-def record_rollouts(labels: dict, ego: FloatArray, ego_speed: FloatArray) -> WindowRollouts:
-    """The contact test's inputs for *any* ego trajectories against a record's actors.
+def rollout_outcomes(windows: Sequence[WindowRollouts], cfg: RolloutConfig) -> list[RolloutOutcomes]:
+    """Contacts of every ego rollout of many windows with their actors (log replay, followers reacting)."""
+    reactive = cfg.reactive == "idm"
+    followers = window_followers(windows, cfg.follower) if reactive else [
+        np.zeros(w.actor_size.shape[0], dtype=bool) for w in windows]
+    blocks = [PlanActors(w.ego_size, cfg.margin_m, reactive, w.actors, w.actor_speed, w.actor_size, f)
+              for w, f in zip(windows, followers, strict=True)]
+    r_count = {w.ego.shape[0] for w in windows}
+    if len(r_count) > 1:
+        raise ValueError(f"rollout_outcomes: every window needs the same number of rollouts, got {sorted(r_count)}")
+    r = r_count.pop() if windows else 0
+    plans = [b for b in blocks for _ in range(r)]
+    pose = np.concatenate([w.ego for w in windows]) if windows else np.zeros((0, ROLLOUT_STEPS + 1, 3))
+    speed = np.concatenate([w.ego_speed for w in windows]) if windows else np.zeros((0, ROLLOUT_STEPS + 1))
+    c = judge_plans(plans, pose, speed, cfg.idm, cfg.follower)
+    k = pose.shape[1] - 1
+    out = []
+    for wi, w in enumerate(windows):
+        sl = slice(wi * r, (wi + 1) * r)
+        fol = np.flatnonzero(followers[wi])
+        reactive_poses = np.zeros((r, fol.size, k, 3))
+        if fol.size:
+            sel = np.flatnonzero((c.pair_s >= wi * r) & (c.pair_s < (wi + 1) * r) & c.reacting)
+            col = {int(n): j for j, n in enumerate(fol)}
+            for q in sel:
+                reactive_poses[c.pair_s[q] - wi * r, col[int(c.pair_n[q])]] = c.poses[q]
+        out.append(RolloutOutcomes(
+            ego=c.ego[sl], actors=np.round(w.actors[:, 1:], ROUND_DECIMALS), followers=fol.astype(np.int64),
+            reactive=reactive_poses, contact_step=c.first_step[sl], contact_actor=c.first_actor[sl],
+            contact_step_log_replay=c.first_step_log_replay[sl]))
+    return out
 
-    What the labeller judged its leaves against, rebuilt from the record alone: every counted
-    actor's state at t and log replay (``labels.actors_future[].state_t`` / ``.rollout``) and the
-    followers it found, with their logged speeds (``.speeds``). Feed it to :func:`rollout_outcomes`
-    with the record's ``labels.safety`` settings to judge a model's or a baseline's plan exactly as
-    a leaf would be judged.
 
-    Args:
-        labels: a record's ``labels`` (built by ``labeller=rollout``).
-        ego: (R, K+1, 3) ego trajectories from t (x, y, yaw in the ego frame at t; step 0 = 0, 0, 0).
-        ego_speed: (R, K+1) their speeds [m/s].
+# ----------------------------------------------------------------------------------------------
+# Any plan against a record's actors
+
+
+def nested_floats(values: list, shape: tuple[int, ...]) -> FloatArray:
+    """A JSON nested list of numbers as an array of ``shape`` (``null`` -> NaN): the flat fast path
+    first, numpy's nested conversion where a ``null`` is met."""
+    try:
+        flat = np.fromiter(_chain(values, len(shape) - 1), dtype=np.float64)
+    except TypeError:
+        return np.array(values, dtype=np.float64).reshape(shape)
+    return flat.reshape(shape)  # a list of another shape raises ValueError
+
+
+def _chain(values: list, depth: int):
+    it = values
+    for _ in range(depth):
+        it = itertools.chain.from_iterable(it)
+    return it
+
+
+def record_plan_actors(labels: Mapping[str, Any]) -> PlanActors:
+    """What a record's plans are judged against, rebuilt from the record alone.
+
+    Every counted actor's state at t and log replay (``labels.actors_future[].state_t`` /
+    ``.rollout``), the followers the labeller found, with their logged speeds (``.speeds``), the
+    ego box and the labeller's margin and agents (``labels.safety``): :func:`judge_plans` then
+    judges a model's or a baseline's plan exactly as the labeller judged the record's leaves.
 
     Raises:
         KeyError: the record lacks the rollout blocks (built by an older ccot or by labeller=cv_ttc).
     """
+    safety = labels["safety"]
+    if safety.get("mode") != "rollout":
+        raise KeyError(f"labels.safety.mode is {safety.get('mode')!r}: judging a plan needs records of labeller=rollout")
     counted = [a for a in labels["actors_future"] if a.get("counted", True)]
-    k1 = ego.shape[1]
-    n = len(counted)
-    actors = np.full((n, k1, 3), np.nan)
-    speed = np.full((n, k1), np.nan)
-    followers = []
-    for j, a in enumerate(counted):
-        if a.get("state_t") is not None:
-            actors[j, 0] = a["state_t"][:3]
-            speed[j, 0] = a["state_t"][3]
-        actors[j, 1:] = np.array([[np.nan] * 3 if p is None or p[0] is None else p for p in a["rollout"]], dtype=np.float64)
-        if a.get("follower"):
-            followers.append(j)
-            speed[j] = a["speeds"]
-    arc = np.concatenate([np.zeros((ego.shape[0], 1)), np.cumsum(np.hypot(*np.moveaxis(np.diff(ego[..., :2], axis=1), -1, 0)),
-                                                                 axis=1)], axis=1)
-    # The ego path of a free trajectory: its own points (the first trajectory's; callers judge one
-    # trajectory per WindowRollouts when their paths differ).
-    path = ego[0, :, :2]
-    keep = np.concatenate([[True], np.hypot(*np.diff(path, axis=0).T) > 1e-6])
-    path = path[keep]
-    if path.shape[0] < 2:
-        path = np.vstack([path[:1], path[:1] + [1.0, 0.0]])
-    size = np.array([a["size_m"] for a in counted], dtype=np.float64).reshape(n, 2)
-    return WindowRollouts(ego=ego, ego_speed=ego_speed, ego_size=np.asarray(labels["ego_size_m"][:2], dtype=np.float64),
-                          ego_path=path, ego_arc=arc, actors=actors, actor_speed=speed, actor_size=size,
-                          movable=np.zeros(n, dtype=bool), followers=np.asarray(followers, dtype=np.int64))
+    n, k = len(counted), ROLLOUT_STEPS
+    actors = np.empty((n, k + 1, 3))
+    speed = np.full((n, k + 1), np.nan)
+    if n:
+        actors[:, 1:] = nested_floats([a["rollout"] for a in counted], (n, k, 3))
+        state = np.array([a.get("state_t") or [np.nan] * 4 for a in counted], dtype=np.float64).reshape(n, 4)
+        actors[:, 0] = state[:, :3]
+        speed[:, 0] = state[:, 3]
+        for j, a in enumerate(counted):
+            if a.get("follower"):
+                speed[j] = a["speeds"]
+    return PlanActors(
+        ego_size=np.asarray(labels["ego_size_m"][:2], dtype=np.float64), margin_m=float(safety["margin_m"]),
+        reactive=safety.get("reactive") == "idm", actors=actors, actor_speed=speed,
+        sizes=np.array([a["size_m"][:2] for a in counted], dtype=np.float64).reshape(n, 2),
+        follower=np.array([bool(a.get("follower")) for a in counted], dtype=bool))
