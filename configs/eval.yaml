@@ -18,6 +18,8 @@ model_path: null      # HF id or local path: base (with adapter), merged, or zer
 adapter: null         # LoRA adapter dir; its base comes from adapter_config.json unless model_path= is set
 out_dir: null         # required when generating; default for scoring: the generations file's folder
 backend: hf           # hf | vllm (optional dependency)
+structured: false     # JSON-schema constrained decoding of the variant's target (hf: xgrammar; vllm: structured outputs);
+                      # report parse rates with and without it
 batch_size: 4
 max_new_tokens: 1024
 min_pixels: null      # image budget per image (use the training run's); null = processor default
@@ -25,7 +27,7 @@ max_pixels: null
 dtype: auto           # auto (bf16 on GPU, fp32 on CPU) | bf16 | fp16 | fp32
 device: auto
 vllm:
-  structured: false   # JSON-schema constrained decoding (report with and without)
+  structured: false   # older spelling of the top-level `structured` (either turns it on)
   batch_size: 64
   max_model_len: 32768
   gpu_memory_utilization: 0.9

@@ -1,9 +1,12 @@
-# ccot make-tiny-model: a tiny random Qwen2.5-VL built offline (src/ccot/model/tiny.py).
-#   ccot make-tiny-model out_dir=outputs/tiny_model
-#   ccot train model.path=outputs/tiny_model train=tiny data.dataset=DIR out_dir=OUT
-out_dir: ???
-seed: 0             # tokenizer corpus and weight init
-vocab_size: 1024    # BPE target before the special tokens (the few-KB corpus yields ~770 merges+bytes)
-min_pixels: 3136    # image processor budget: 160x90 / 320x180 JPEGs -> 6 image tokens
-max_pixels: 6272
-overwrite: false
+# ccot make-tiny-model: the tiny Qwen2.5-VL built offline (src/ccot/train/tiny_base.py).
+#   ccot make-tiny-model dataset=outputs/dataset          # pre-trained on its train split, cached by the data's hash
+#   ccot make-tiny-model out_dir=outputs/tiny_random      # random weights (tests, benchmarks)
+#   ccot train data.dataset=outputs/dataset out_dir=OUT train=tiny lora=tiny   # builds or reuses the same base
+# Build settings (vocab, pre-training steps, image budget) come from configs/model/tiny.yaml (model.tiny.*).
+defaults:
+  - model: tiny
+  - _self_
+dataset: null       # a `ccot build` folder: pre-train on its train.jsonl (never val/test)
+out_dir: null       # default with dataset: model.cache_dir/<hash>; required without dataset
+overwrite: false    # rebuild / replace a non-empty out_dir
+progress: true      # pre-training progress bar

@@ -121,16 +121,19 @@ def paper_budget(records: list[dict], processor, model_name: str = "qwen2_5_vl_7
 
 def bench_tiny(args) -> dict:
     """Data vs compute time per step for the tiny model on this machine."""
+    from ccot.jsonl import read_records
     from ccot.model.collate import SFTCollator
     from ccot.model.loading import load_model, load_processor
     from ccot.model.lora import apply_lora
-    from ccot.model.tiny import ensure_tiny_model
-    from ccot.train.data import SFTDataset, preflight, read_records
+    from ccot.train.data import SFTDataset, preflight
+    from ccot.train.tiny_base import ensure_tiny_base
 
-    cfg = compose("train", ["data.dataset=/x", "out_dir=/y", "train=tiny", f"data.variant={args.variant}"])
+    cfg = compose("train", ["data.dataset=/x", "out_dir=/y", "train=tiny", "lora=tiny", f"data.variant={args.variant}"])
     work = _workdir()
-    model_path = str(ensure_tiny_model(args.model_path or work / "tiny"))
     dataset = Path(args.dataset) if args.dataset else make_records(work, 160, 90, args.num_scenarios)
+    # the demo's tokenizer (trained on these records); weights random: throughput does not depend on them
+    tiny = compose("make_tiny_model", ["model.tiny.pretrain_steps=0", f"model.cache_dir={work / 'tiny'}"]).model
+    model_path = args.model_path or str(ensure_tiny_base(tiny, dataset, progress=False))
     records = read_records(dataset / "train.jsonl")
     processor = load_processor(model_path, cfg.data.min_pixels, cfg.data.max_pixels)
     report = preflight(records, processor, args.variant, cfg.data.min_pixels, cfg.data.max_pixels, 16384)
@@ -185,8 +188,9 @@ def bench_random_init(args, budget: dict) -> dict | None:
 
     if args.config == "tiny":
         from ccot.model.tiny import build_tokenizer, tiny_config
+        from ccot.train.tiny_base import vocabulary_texts
 
-        arch, model_name = tiny_config(build_tokenizer()), "tiny"
+        arch, model_name = tiny_config(build_tokenizer(vocabulary_texts())), "tiny"
         dev = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     else:
         if not torch.cuda.is_available():
@@ -273,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--config", choices=["tiny", "7b", "3b"], default="tiny")
     p.add_argument("--random-init", action="store_true", help="7b/3b: random weights of the real architecture")
     p.add_argument("--dataset", help="a `ccot build` output dir (default: simulate + build 2 scenarios)")
-    p.add_argument("--model-path", help="tiny: an existing tiny model dir")
+    p.add_argument("--model-path", help="tiny: an existing tiny model dir (default: one built on the records, random weights)")
     p.add_argument("--variant", default="full", choices=["full", "wo_cot", "wo_cf", "wo_meta"])
     p.add_argument("--batch-size", type=int, default=None, help="tiny: 2; 7b/3b: 1 (per device)")
     p.add_argument("--steps", type=int, default=10)
@@ -292,13 +296,13 @@ def main(argv: list[str] | None = None) -> int:
         records, processor = tiny.pop("_records"), tiny.pop("_processor")
         results["tiny_cpu"] = tiny
     else:
+        from ccot.jsonl import read_records
         from ccot.model.tiny import build_processor, build_tokenizer
+        from ccot.train.tiny_base import vocabulary_texts
 
         records_dir = Path(args.dataset) if args.dataset else make_records(_workdir(), 160, 90, args.num_scenarios)
-        from ccot.train.data import read_records
-
         records = read_records(records_dir / "train.jsonl")
-        processor = build_processor(build_tokenizer())  # the official chat template, offline
+        processor = build_processor(build_tokenizer(vocabulary_texts()))  # the official chat template, offline
     results["paper_sample_budget"] = paper_budget(records, processor)
     if args.random_init:
         gpu = bench_random_init(args, results["paper_sample_budget"])

@@ -20,10 +20,18 @@ def tiny_model(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def ccot_dataset(tmp_path_factory):
-    """A dataset folder with train.jsonl (4 records) and val.jsonl (2), 12 real JPEGs per record."""
+    """A dataset folder with train.jsonl (4 records) and val.jsonl (4), 12 real JPEGs per record."""
     from tests.fixtures.tiny_model import dataset_dir
 
     return dataset_dir(tmp_path_factory.getbasetemp())
+
+
+@pytest.fixture(scope="session")
+def pretrained_tiny(tmp_path_factory, ccot_dataset):
+    """The tiny base whose language model was pre-trained (briefly) on ``ccot_dataset``'s train split."""
+    from tests.fixtures.tiny_model import pretrained_tiny_dir
+
+    return pretrained_tiny_dir(tmp_path_factory.getbasetemp(), ccot_dataset)
 
 
 @pytest.fixture(scope="session")

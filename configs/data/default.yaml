@@ -5,3 +5,5 @@ min_pixels: ${model.min_pixels} # image budget per image (pixels), the model's d
 max_pixels: ${model.max_pixels}
 max_length: ${model.max_length} # sequence budget (text + image tokens); never truncated
 skip_overlong: false            # false: an over-long sample stops the run, naming it; true: skip and count
+drop_leaf_unsafe: false         # true: drop samples whose labels.target_source is leaf_unsafe (no safe target exists); counted
+verify_images: true             # decode every distinct image once in the preflight (a bad JPEG is named before training)

@@ -17,5 +17,6 @@ gradient_checkpointing: true  # trades ~30% speed for activation memory on the 7
 logging_steps: 10
 save_steps: 500               # checkpoint-<step>/ every N optimizer steps (resume=true uses the last)
 save_total_limit: 3
+eval_every_steps: null        # N: val-split answer loss every N steps (and before the first), in train_log.jsonl and loss.png
 dataloader_num_workers: 4     # image decoding + processor run in the workers
 debug_stop_after_steps: null  # tests: save and stop after N steps, as if the job were killed

@@ -1,5 +1,6 @@
-# CPU smoke run of the tiny random model: a higher lr (a random model needs it), no
-# checkpointing of activations, few workers. Everything else as train/default.yaml.
+# CPU run of the tiny model (use with lora=tiny): a higher lr (a 64-wide model needs it), no
+# checkpointing of activations, no workers, the val loss every 24 steps. Everything else as
+# train/default.yaml.
 defaults:
   - default
   - _self_
@@ -13,3 +14,4 @@ gradient_checkpointing: false
 logging_steps: 1
 save_steps: 100
 dataloader_num_workers: 0
+eval_every_steps: 24

@@ -3,16 +3,24 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 
-def read_records(path: str | Path) -> list[dict[str, Any]]:
-    """The JSON objects of a JSONL file, one per non-empty line.
+def read_numbered_records(path: str | Path, required_keys: Sequence[str] | None = None) -> list[tuple[int, dict[str, Any]]]:
+    """``(line number, record)`` for every non-empty line of a JSONL file.
+
+    Args:
+        path: the JSONL file.
+        required_keys: when given, every line must be a JSON object holding these keys (e.g.
+            ``("id", "messages", "target", "labels")`` for training records); ``None`` reads any
+            JSON value.
 
     Raises:
         FileNotFoundError: the file does not exist.
-        ValueError: a line is not valid JSON (file and line number named).
+        ValueError: a line is not valid JSON, is not an object, or lacks a required key (file and
+            line number named).
     """
     path = Path(path)
     if not path.is_file():
@@ -23,7 +31,27 @@ def read_records(path: str | Path) -> list[dict[str, Any]]:
             if not line.strip():
                 continue
             try:
-                records.append(json.loads(line))
+                rec = json.loads(line)
             except json.JSONDecodeError as exc:
                 raise ValueError(f"{path}:{lineno}: not valid JSON ({exc})") from exc
+            if required_keys is not None:
+                if not isinstance(rec, dict):
+                    raise ValueError(f"{path}:{lineno}: expected a JSON object (one record per line), "
+                                     f"got a {type(rec).__name__}: {line.strip()[:60]!r}")
+                missing = [k for k in required_keys if k not in rec]
+                if missing:
+                    raise ValueError(f"{path}:{lineno}: record {rec.get('id', '?')!r} has no {', '.join(map(repr, missing))} "
+                                     f"(a record needs {', '.join(required_keys)}; see docs/records.md)")
+            records.append((lineno, rec))
     return records
+
+
+def read_records(path: str | Path, required_keys: Sequence[str] | None = None) -> list[Any]:
+    """The JSON values of a JSONL file, one per non-empty line (see :func:`read_numbered_records`).
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ValueError: a line is not valid JSON, or (with ``required_keys``) not an object holding
+            those keys; the file and line number are named.
+    """
+    return [rec for _, rec in read_numbered_records(path, required_keys)]

@@ -12,7 +12,7 @@ from ccot.model.collate import SFTCollator
 from ccot.model.lora import apply_lora, language_model_target_regex
 from ccot.model.processing import encode_for_training
 
-LORA = {"r": 8, "alpha": 16, "dropout": 0.05, "bias": "none", "train_merger": False,
+LORA = {"r": 8, "alpha": 16, "dropout": 0.05, "bias": "none", "train_merger": False, "modules_to_save": [],
         "target_modules": ["q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj"]}
 
 
@@ -82,3 +82,23 @@ def test_training_step_changes_adapters_only(tiny_model, ccot_dataset, processor
     assert unchanged_base > 0
     # lora_B starts at zero and moves on the first step; lora_A moves from the second
     assert changed_lora == sum(1 for n in before if "lora_" in n)
+
+
+def test_modules_to_save_trains_embeddings_and_output_layer_in_full(tiny_model):
+    model = apply_lora(_model(tiny_model), {**LORA, "modules_to_save": ["embed_tokens", "lm_head"]})
+    trainable = [n for n, p in model.named_parameters() if p.requires_grad]
+    full = [n for n in trainable if "lora_" not in n]
+    assert any("embed_tokens" in n for n in full) and any("lm_head" in n for n in full)
+    assert not any("visual" in n for n in trainable)
+    with pytest.raises(ValueError, match="modules_to_save"):
+        apply_lora(_model(tiny_model), {**LORA, "modules_to_save": ["patch_embed"]})
+
+
+def test_paper_recipe_keeps_rank_8_on_the_language_model_only():
+    from ccot.config import compose
+
+    for exp in ("ccot_full", "wo_cot", "wo_cf", "wo_meta"):
+        lora = compose("train", ["data.dataset=/d", "out_dir=/o", f"experiment={exp}"]).lora
+        assert lora.r == 8 and list(lora.modules_to_save) == [] and not lora.train_merger
+    tiny = compose("train", ["data.dataset=/d", "out_dir=/o", "train=tiny", "lora=tiny"]).lora
+    assert tiny.r == 8 and list(tiny.modules_to_save) == ["embed_tokens", "lm_head"]

@@ -81,3 +81,43 @@ def test_accelerate_configs_parse(path: Path):
 def test_accelerate_configs_exist():
     names = {p.stem for p in (CONFIGS / "accelerate").glob("*.yaml")}
     assert {"ddp_4gpu", "ddp_8gpu", "zero2_4gpu", "zero3_4gpu", "fsdp_4gpu"} <= names
+
+
+@pytest.mark.parametrize("override,key", [
+    ("overwrite=no", "overwrite"),          # bool("no") would be True: the previous run deleted
+    ("resume=yes", "resume"),
+    ("train.epochs=six", "train.epochs"),
+    ("train.lr=0", "train.lr"),
+    ("train.per_device_batch_size=0", "train.per_device_batch_size"),
+    ("train.eval_every_steps=-3", "train.eval_every_steps"),
+    ("train.gradient_checkpointing=maybe", "train.gradient_checkpointing"),
+    ("data.skip_overlong=1", "data.skip_overlong"),
+    ("data.drop_leaf_unsafe=no", "data.drop_leaf_unsafe"),
+    ("data.variant=cot", "data.variant"),
+    ("lora.dropout=1.5", "lora.dropout"),
+    ("lora.train_merger=off", "lora.train_merger"),
+])
+def test_train_config_types_and_ranges_name_the_key(tmp_path, override, key):
+    from ccot.config import ConfigError
+    from ccot.train.recipe import validate
+
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "train.jsonl").write_text("{}\n")
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "config.yaml").write_text("seed: 0\n")
+    (run_dir / "keep.txt").write_text("a previous run")
+    with pytest.raises(ConfigError, match=rf"{key.replace('.', '[.]')}="):
+        validate(compose("train", [f"data.dataset={tmp_path / 'd'}", f"out_dir={run_dir}", override]))
+    assert (run_dir / "keep.txt").is_file()  # nothing was deleted
+
+
+def test_eval_every_steps_needs_a_val_split(tmp_path):
+    from ccot.config import ConfigError
+    from ccot.train.recipe import validate
+
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "train.jsonl").write_text("{}\n")
+    with pytest.raises(ConfigError, match="no val.jsonl"):
+        validate(compose("train", [f"data.dataset={tmp_path / 'd'}", f"out_dir={tmp_path / 'o'}", "train=tiny"]))
+    assert compose("train", BASE).train.eval_every_steps is None  # the paper recipe: off unless asked

@@ -91,3 +91,70 @@ def test_hand_made_fallback_records_have_the_record_format(processor, ccot_datas
     assert set(hand[0]) == set(real[0])
     assert [m["role"] for m in hand[0]["messages"]] == [m["role"] for m in real[0]["messages"]]
     assert len(preflight(hand, processor, "full", *BUDGET, max_length=8192).examples) == 2
+
+
+def test_truncated_jpeg_is_named_before_training(processor, records, tmp_path):
+    """A JPEG cut in half has a readable header (so token counting passes) but fails to decode."""
+    broken = json.loads(json.dumps(records))
+    src = broken[2]["messages"][1]["content"][4]["image"]
+    cut = tmp_path / "Camera_Front_cut.jpg"
+    data = open(src, "rb").read()
+    cut.write_bytes(data[: len(data) // 2])
+    broken[2]["messages"][1]["content"][4]["image"] = str(cut)
+    from ccot.model.processing import image_sizes
+
+    assert image_sizes(broken[2]["messages"])  # the header alone is fine
+    with pytest.raises(ImageLoadError) as err:
+        preflight(broken, processor, "wo_cot", *BUDGET, max_length=4096)
+    assert str(cut) in str(err.value) and broken[2]["id"] in str(err.value) and "1 of" in str(err.value)
+    report = preflight(broken, processor, "wo_cot", *BUDGET, max_length=4096, verify_images=False)
+    assert len(report.examples) == 4  # data.verify_images=false: only headers are read
+
+
+def test_bad_records_name_file_and_line(processor, ccot_dataset, tmp_path):
+    from ccot.train.data import RecordError, read_split
+
+    lines = (ccot_dataset / "train.jsonl").read_text().splitlines()
+    no_target = json.loads(lines[1])
+    del no_target["target"]
+    path = tmp_path / "train.jsonl"
+    path.write_text("\n".join([lines[0], json.dumps(no_target), *lines[2:]]) + "\n")
+    with pytest.raises(ValueError, match=rf"{path}:2: record .* has no 'target'"):
+        read_split(path)
+    path.write_text("\n".join([lines[0], "", '["not", "a", "record"]']) + "\n")
+    with pytest.raises(ValueError, match=rf"{path}:3: expected a JSON object"):
+        read_split(path)
+    bad_target = json.loads(lines[1])
+    bad_target["target"]["risk_estimation"]["level"] = "maybe"
+    path.write_text("\n".join([lines[0], json.dumps(bad_target)]) + "\n")
+    with pytest.raises(RecordError, match=rf"{path}:2: record {bad_target['id']}"):
+        preflight(read_split(path), processor, "full", *BUDGET, max_length=4096)
+
+
+def test_leaf_unsafe_samples_are_counted_and_dropped_on_request(processor, records):
+    marked = json.loads(json.dumps(records))
+    marked[0]["labels"]["target_source"] = "leaf_unsafe"
+    marked[3]["labels"]["target_source"] = "leaf_unsafe"
+    kept = preflight(marked, processor, "wo_cot", *BUDGET, max_length=4096)
+    assert len(kept.examples) == 4 and kept.leaf_unsafe == 2 and not kept.dropped
+    assert "2 leaf_unsafe targets (no safe target exists): kept" in kept.summary()
+    dropped = preflight(marked, processor, "wo_cot", *BUDGET, max_length=4096, drop_leaf_unsafe=True)
+    assert [e.id for e in dropped.examples] == [r["id"] for r in marked[1:3]]
+    assert dropped.dropped == [marked[0]["id"], marked[3]["id"]]
+    assert dropped.stats()["dropped_leaf_unsafe"] == 2 and "dropped 2 (data.drop_leaf_unsafe=true)" in dropped.summary()
+
+
+def test_run_writes_drops_to_preflight_json(ccot_dataset, tiny_model, tmp_path):
+    data = tmp_path / "d"
+    data.mkdir()
+    recs = [json.loads(line) for line in (ccot_dataset / "train.jsonl").read_text().splitlines()]
+    recs[1]["labels"]["target_source"] = "leaf_unsafe"
+    (data / "train.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    out = tmp_path / "r"
+    cfg = compose("train", [f"data.dataset={data}", f"out_dir={out}", f"model.path={tiny_model}", "train=tiny",
+                            "data.variant=wo_cot", "data.drop_leaf_unsafe=true", "train.max_steps=1",
+                            "train.eval_every_steps=null"])
+    assert run(cfg) == 0
+    pre = json.loads((out / "preflight.json").read_text())
+    assert pre["dropped_leaf_unsafe"] == 1 and pre["dropped_ids"] == [recs[1]["id"]] and pre["kept"] == 3
+    assert json.loads((out / "train_log.jsonl").read_text().splitlines()[-1])["dropped_leaf_unsafe"] == 1

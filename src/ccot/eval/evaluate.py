@@ -5,7 +5,8 @@ Generate and score::
     ccot eval dataset=DIR split=val adapter=outputs/train/full/adapter out_dir=OUT
     ccot eval dataset=DIR model_path=Qwen/Qwen2.5-VL-7B-Instruct out_dir=OUT     # zero-shot
     ccot eval dataset=DIR model_path=llava-hf/llava-1.5-7b-hf eval/family@family=llava out_dir=OUT
-    ccot eval dataset=DIR model_path=MERGED backend=vllm vllm.structured=true out_dir=OUT
+    ccot eval dataset=DIR adapter=outputs/train/full/adapter structured=true out_dir=OUT    # JSON-schema decoding
+    ccot eval dataset=DIR model_path=MERGED backend=vllm structured=true out_dir=OUT
 
 Score only (no model is loaded)::
 
@@ -103,6 +104,15 @@ def score_and_write(records: list[dict[str, Any]], generations: dict[str, str], 
     return rows, summary
 
 
+def structured_switch(cfg: DictConfig) -> bool:
+    """``structured`` (both backends; ``vllm.structured`` is its older spelling): a real boolean only."""
+    values = [cfg.get("structured", False), cfg.vllm.get("structured", False) if "vllm" in cfg else False]
+    for key, value in zip(("structured", "vllm.structured"), values, strict=True):
+        if not isinstance(value, bool):
+            raise ValueError(f"ccot eval: {key}={value!r}: expected true or false")
+    return any(values)
+
+
 def run(cfg: DictConfig) -> int:
     """Generate with a model (model_path=, adapter=) and score, or score generations=FILE; see module doc."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -123,18 +133,19 @@ def run(cfg: DictConfig) -> int:
         out_dir = Path(cfg.out_dir)
         gen_path = out_dir / "generations.jsonl"
         family = to_container(cfg.family)
+        structured = structured_switch(cfg)
         common = dict(model=cfg.get("model_path"), adapter=cfg.get("adapter"), variant=str(cfg.variant), family=family,
                       max_new_tokens=int(cfg.max_new_tokens), min_pixels=cfg.get("min_pixels"), max_pixels=cfg.get("max_pixels"))
         if cfg.backend == "hf":
             from ccot.eval.generate import generate_hf
 
             generations = generate_hf(records, gen_path, batch_size=int(cfg.batch_size), dtype=str(cfg.dtype),
-                                      device=str(cfg.device), **common)
+                                      device=str(cfg.device), structured=structured, **common)
         elif cfg.backend == "vllm":
             from ccot.eval.generate import generate_vllm
 
             v = cfg.vllm
-            generations = generate_vllm(records, gen_path, batch_size=int(v.batch_size), structured=bool(v.structured),
+            generations = generate_vllm(records, gen_path, batch_size=int(v.batch_size), structured=structured,
                                         max_model_len=int(v.max_model_len), gpu_memory_utilization=float(v.gpu_memory_utilization),
                                         tensor_parallel_size=int(v.tensor_parallel_size), **common)
         else:
@@ -149,7 +160,7 @@ def run(cfg: DictConfig) -> int:
         "adapter": cfg.get("adapter"),
         "family": cfg.family.get("name") if "family" in cfg else None,
         "backend": cfg.get("backend"),
-        "structured": bool(cfg.vllm.structured) if cfg.get("backend") == "vllm" else False,
+        "structured": structured_switch(cfg) if not cfg.get("generations") else None,
         "label": cfg.get("label"),
         "config_hash": config_hash(cfg),
         "config": OmegaConf.to_container(cfg, resolve=True),

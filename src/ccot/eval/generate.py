@@ -9,8 +9,14 @@ Backends:
   ``peft.PeftModel`` here. Qwen-family prompts are built with ``ccot.model.processing.prompt_inputs``
   (the trainer's pixel budget and template); other families through the processor's own
   ``apply_chat_template``.
-- ``vllm``: optional, import-guarded; greedy, with or without structured JSON-schema outputs
-  (``ccot.labels.schema.json_schema(variant)``). vLLM is not a ccot dependency.
+- ``vllm``: optional, import-guarded; greedy. vLLM is not a ccot dependency.
+
+``structured=True`` constrains decoding to the JSON schema of the variant's target
+(``ccot.labels.schema.json_schema(variant)``), in both backends: vLLM through its structured
+outputs, the HF backend through xgrammar (the engine behind vLLM's structured outputs) as a
+``LogitsProcessor`` over the model's vocabulary, compact JSON (separators ``,`` and ``:``, no
+whitespace), the schema's key order, and ``<|im_end|>`` allowed only once the object is complete.
+A constrained answer is schema-valid whenever it ends within ``max_new_tokens``.
 
 Each batch's texts are appended to the output file as soon as they are decoded; a rerun skips the
 ids already present, so an interrupted run resumes where it stopped.
@@ -163,14 +169,46 @@ def _batch_inputs(processor, batch: Sequence[Messages], family: dict[str, Any], 
             tok.padding_side = old
 
 
+def json_schema_grammar(tokenizer, vocab_size: int, variant: str):
+    """xgrammar's compiled grammar of the variant's target schema over ``tokenizer``'s vocabulary.
+
+    Args:
+        tokenizer: the model's (fast) tokenizer.
+        vocab_size: rows of the model's output layer (may exceed ``len(tokenizer)``: padding).
+        variant: ``full`` | ``wo_cot`` | ``wo_cf`` | ``wo_meta``.
+
+    Returns:
+        xgrammar.CompiledGrammar: compact JSON (``,`` / ``:``, no whitespace, as the training
+        answers are written), keys in schema order; the end-of-turn token ends it.
+    """
+    import xgrammar as xgr
+
+    from ccot.labels.schema import json_schema
+
+    stop = [i for i in {tokenizer.eos_token_id, tokenizer.convert_tokens_to_ids("<|im_end|>")}
+            if isinstance(i, int) and i >= 0]
+    info = xgr.TokenizerInfo.from_huggingface(tokenizer, vocab_size=int(vocab_size), stop_token_ids=stop)
+    return xgr.GrammarCompiler(info).compile_json_schema(json.dumps(json_schema(variant)), any_whitespace=False,
+                                                         separators=(",", ":"))
+
+
+def _output_vocab_size(net) -> int:
+    emb = net.get_output_embeddings()
+    if emb is not None:
+        return int(emb.weight.shape[0])
+    return int(net.config.get_text_config().vocab_size)
+
+
 def generate_hf(records: Sequence[dict[str, Any]], out_path: str | Path, *, model: str | None, adapter: str | None = None,
                 variant: str = "full", family: dict[str, Any] | None = None, batch_size: int = 4,
                 max_new_tokens: int = 1024, min_pixels: int | None = None, max_pixels: int | None = None,
-                dtype: str = "auto", device: str = "auto", loaded: tuple | None = None) -> dict[str, str]:
+                dtype: str = "auto", device: str = "auto", loaded: tuple | None = None,
+                structured: bool = False) -> dict[str, str]:
     """Greedy generation for every record not yet in ``out_path``; returns all ``{id: text}``.
 
     Args:
         loaded: an already loaded ``(model, processor)`` pair (tests, notebooks); else loaded here.
+        structured: constrain decoding to the variant's JSON schema (xgrammar, see the module doc).
     """
     import torch
 
@@ -184,15 +222,21 @@ def generate_hf(records: Sequence[dict[str, Any]], out_path: str | Path, *, mode
         model, adapter, dtype, device, bool(family.get("trust_remote_code", False)))
     tok = getattr(processor, "tokenizer", processor)
     pad_id = tok.pad_token_id if tok.pad_token_id is not None else tok.eos_token_id
+    grammar = json_schema_grammar(tok, _output_vocab_size(net), variant) if structured else None
     t0 = time.time()
     for start in range(0, len(todo), int(batch_size)):
         chunk = todo[start : start + int(batch_size)]
         batch = [prompt_messages(r, variant, family) for r in chunk]
         inputs = _batch_inputs(processor, batch, family, min_pixels, max_pixels)
         inputs = inputs.to(net.device)
+        extra: dict[str, Any] = {}
+        if grammar is not None:
+            from xgrammar.contrib.hf import LogitsProcessor
+
+            extra["logits_processor"] = [LogitsProcessor(grammar)]  # one per generate call (it keeps matcher state)
         with torch.inference_mode():
             out = net.generate(**inputs, max_new_tokens=int(max_new_tokens), do_sample=False, num_beams=1,
-                               pad_token_id=pad_id)
+                               pad_token_id=pad_id, **extra)
         new = out[:, inputs["input_ids"].shape[1]:]
         texts = tok.batch_decode(new, skip_special_tokens=True)
         rows = [{"id": r["id"], "text": t} for r, t in zip(chunk, texts, strict=True)]

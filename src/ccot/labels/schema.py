@@ -170,6 +170,45 @@ def target_to_json(target: dict[str, Any] | BaseModel, variant: str = "full") ->
     return json.dumps(validated, separators=(",", ":"), ensure_ascii=False)
 
 
+# Bounds of the decoding schema (json_schema), so that constrained decoding always ends: the
+# labeller's free-text values are a few words, and it names one critical object (or none).
+MAX_TEXT_CHARS = 40
+MAX_CRITICAL_OBJECTS = 4
+
+
+def _bound(node: Any) -> None:
+    if isinstance(node, dict):
+        if node.get("type") == "string" and not {"enum", "const"} & set(node):
+            node.setdefault("maxLength", MAX_TEXT_CHARS)
+        for value in node.values():
+            _bound(value)
+    elif isinstance(node, list):
+        for value in node:
+            _bound(value)
+
+
 def json_schema(variant: str = "full") -> dict[str, Any]:
-    """JSON schema of a variant (for structured decoding backends)."""
-    return VARIANT_MODELS[check_variant(variant)].model_json_schema()
+    """JSON schema of a variant (for structured decoding backends).
+
+    Pydantic's schema of the variant's model, with the one rule its validator adds made explicit:
+    ``counterfactual_reasoning`` is the 9 leaves in :data:`LEAF_ORDER` (``prefixItems``, each
+    leaf's ``short`` / ``long`` a ``const``), so a decoder constrained by it can only write
+    answers the model validates; and bounded, so that such a decoder cannot write forever inside
+    a string or a list: free-text strings at most :data:`MAX_TEXT_CHARS` characters,
+    ``critical_objects`` at most :data:`MAX_CRITICAL_OBJECTS` entries.
+    """
+    schema = VARIANT_MODELS[check_variant(variant)].model_json_schema()
+    _bound(schema)
+    objects = schema.get("properties", {}).get("critical_objects")
+    if objects is not None:
+        objects["maxItems"] = MAX_CRITICAL_OBJECTS
+    leaves = schema.get("properties", {}).get("counterfactual_reasoning")
+    if leaves is not None:
+        leaf = schema["$defs"]["LeafOutcome"]
+        leaves.pop("items", None)
+        leaves["prefixItems"] = [
+            {**leaf, "properties": {**leaf["properties"], "short": {"const": s}, "long": {"const": lo}}}
+            for s, lo in LEAF_ORDER
+        ]
+        leaves["items"] = False
+    return schema

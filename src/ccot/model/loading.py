@@ -1,7 +1,6 @@
 """Loading Qwen2.5-VL models and processors for training and inference (offline-safe).
 
-- :func:`resolve_model_path`: a ``model`` config group -> a local path or hub id (builds the tiny
-  model on the fly when configured and missing).
+- :func:`resolve_model_path`: a ``model`` config group -> a local path or hub id.
 - :func:`load_processor` / :func:`load_model`: the real ``AutoProcessor`` /
   ``AutoModelForImageTextToText``.
 - :func:`load_for_inference`: base model (+ optional LoRA adapter, merged) and its processor, in
@@ -49,20 +48,19 @@ def resolve_attn_implementation(attn: str | None) -> str | None:
 
 
 def resolve_model_path(model_cfg: Mapping[str, Any]) -> str:
-    """The local path or hub id of a ``model`` config group.
+    """The local path or hub id of a ``model`` config group's ``path``.
 
-    With ``build_if_missing: true`` (the ``tiny`` model) a missing ``path`` is built there with
-    :func:`ccot.model.tiny.make_tiny_model`, so ``ccot train`` works on a fresh offline machine.
+    (The tiny model's ``path: null`` is resolved by the trainer, which builds the pre-trained tiny
+    base of its dataset: :func:`ccot.train.tiny_base.ensure_tiny_base`.)
 
     Raises:
         FileNotFoundError: ``path`` looks local (absolute, ``~`` or ``.``) but does not exist.
+        ValueError: ``path`` is null.
     """
+    if model_cfg.get("path") is None:
+        raise ValueError(f"model {model_cfg.get('name')}: model.path is null; give model.path=ID_OR_DIR")
     path = str(model_cfg["path"])
     local = Path(path).expanduser()
-    if model_cfg.get("build_if_missing"):
-        from ccot.model.tiny import ensure_tiny_model
-
-        return str(ensure_tiny_model(local))
     if local.exists():
         return str(local)
     if path.startswith(("/", "~", ".")):

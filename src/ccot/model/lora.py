@@ -2,9 +2,10 @@
 
 Only the language model's linear layers get adapters (the vision tower has ``gate_proj`` /
 ``up_proj`` / ``down_proj`` too, so plain names would also wrap it); the vision tower stays frozen.
-``lora.train_merger=true`` additionally trains the vision-language merger in full
-(``modules_to_save``). Every value of the ``lora`` config is used as given: ``dropout: 0.0``
-means no dropout.
+``lora.modules_to_save`` (peft's option of the same name) trains whole language-model modules next
+to the adapters, e.g. ``[embed_tokens, lm_head]`` in the tiny recipe (``configs/lora/tiny.yaml``);
+the paper's recipe leaves it empty. ``lora.train_merger=true`` adds the vision-language merger.
+Every value of the ``lora`` config is used as given: ``dropout: 0.0`` means no dropout.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 LANGUAGE_MODEL_LINEARS: tuple[str, ...] = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
+# Whole modules that may be trained next to the adapters (peft ``modules_to_save``); none is in the vision tower.
+SAVABLE_MODULES: tuple[str, ...] = ("embed_tokens", "lm_head")
 
 
 def language_model_target_regex(modules: Sequence[str]) -> str:
@@ -34,7 +37,7 @@ def lora_config_from(cfg: Mapping[str, Any]):
 
     Args:
         cfg: the ``lora`` config: ``r``, ``alpha``, ``dropout``, ``target_modules``, ``bias``,
-            ``train_merger``.
+            ``modules_to_save`` (names from :data:`SAVABLE_MODULES`), ``train_merger``.
     """
     from peft import LoraConfig
 
@@ -46,13 +49,19 @@ def lora_config_from(cfg: Mapping[str, Any]):
     unknown = sorted(set(modules) - set(LANGUAGE_MODEL_LINEARS))
     if unknown:
         raise ValueError(f"lora.target_modules {unknown} are not language-model linears {list(LANGUAGE_MODEL_LINEARS)}")
+    to_save = list(cfg.get("modules_to_save") or [])
+    unknown = sorted(set(to_save) - set(SAVABLE_MODULES))
+    if unknown:
+        raise ValueError(f"lora.modules_to_save {unknown} are not among {list(SAVABLE_MODULES)}")
+    if bool(cfg.get("train_merger", False)):
+        to_save.append("merger")
     return LoraConfig(
         r=int(cfg["r"]),
         lora_alpha=float(cfg["alpha"]),
         lora_dropout=float(cfg["dropout"]),  # used exactly: 0.0 stays 0.0
         target_modules=language_model_target_regex(modules),
         bias=str(cfg.get("bias", "none")),
-        modules_to_save=["merger"] if bool(cfg.get("train_merger", False)) else None,
+        modules_to_save=to_save or None,
         task_type="CAUSAL_LM",
     )
 
@@ -62,8 +71,9 @@ def apply_lora(model, cfg: Mapping[str, Any]):
 
     Steps: (1) freeze every base parameter, including the vision tower; (2) wrap the language
     model's ``target_modules`` with LoRA (``r``, ``alpha``, ``dropout`` exactly as configured);
-    (3) with ``train_merger``, make the vision merger fully trainable; (4) check that no module
-    under ``visual`` got an adapter and log the trainable parameter count.
+    (3) make the ``modules_to_save`` (and, with ``train_merger``, the vision merger) fully
+    trainable; (4) check that nothing under ``visual`` but the merger trains and log the
+    trainable parameter count.
 
     Args:
         model: a ``Qwen2_5_VLForConditionalGeneration``.
@@ -87,13 +97,18 @@ def apply_lora(model, cfg: Mapping[str, Any]):
     in_vision = [n for n in wrapped if ".visual." in f".{n}."]
     if in_vision:
         raise RuntimeError(f"LoRA adapters landed in the vision tower: {in_vision[:3]} ...")
+    vision_trained = [n for n, p in peft_model.named_parameters()
+                      if p.requires_grad and ".visual." in f".{n}." and ".merger." not in f".{n}."]
+    if vision_trained:
+        raise RuntimeError(f"vision-tower parameters would train: {vision_trained[:3]} ...")
 
     trainable = sum(p.numel() for p in peft_model.parameters() if p.requires_grad)
     total = sum(p.numel() for p in peft_model.parameters())
+    saved = list(cfg.get("modules_to_save") or []) + (["vision merger"] if cfg.get("train_merger") else [])
     log.info(
         "LoRA r=%s alpha=%s dropout=%s on %d language-model modules%s: %d trainable / %d parameters (%.3f%%)",
         cfg["r"], cfg["alpha"], cfg["dropout"], len(wrapped),
-        " + vision merger" if cfg.get("train_merger") else "",
+        f" + {', '.join(saved)} in full" if saved else "",
         trainable, total, 100.0 * trainable / max(total, 1),
     )
     return peft_model

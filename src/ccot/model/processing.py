@@ -81,6 +81,16 @@ def load_images(messages: Messages) -> list:
     return images
 
 
+def verify_image(path: str) -> None:
+    """Decode ``path`` completely once (a truncated or corrupt file fails here, not in a training step).
+
+    Raises:
+        ImageLoadError: the file is missing or cannot be decoded; the message names it.
+    """
+    with _open_image(path, decode=True):
+        pass
+
+
 def image_sizes(messages: Messages) -> list[tuple[int, int]]:
     """``(height, width)`` of each image of a message list, from the file headers only.
 

@@ -1,33 +1,64 @@
 """DeepAccident-CCoT records -> training examples, with a preflight that never truncates.
 
-Stage contract: ``<dataset>/train.jsonl`` (``docs/records.md``) -> :class:`SFTDataset` of
-encoded examples for :class:`ccot.model.collate.SFTCollator`.
+Stage contract: ``<dataset>/train.jsonl`` (and ``val.jsonl`` for the val loss; ``docs/records.md``)
+-> :class:`SFTDataset` of encoded examples for :class:`ccot.model.collate.SFTCollator`.
 
-:func:`preflight` runs before the model is even loaded: it reads every record, renders the
-variant's conversation with the processor's chat template and counts its tokens (text + image
-tokens, from the image headers, so every image is also checked to exist and be readable). A
-sample over ``max_length`` is never truncated: by default the preflight raises
-:class:`OverlongSampleError` naming the sample, its length and the budget; with
-``skip_overlong=True`` it is dropped and counted. A missing or unreadable image raises
-:class:`ccot.model.processing.ImageLoadError` naming the file; no sample is ever replaced by
-another one.
+:func:`preflight` runs before the model is even loaded. It reads every record (a line that is not
+a record object, or a record without ``target``, is an error naming the file and line), renders
+the variant's conversation with the processor's chat template and counts its tokens (text + image
+tokens, from the image headers), and decodes every distinct image once, so a missing, truncated or
+corrupt image is named, with the samples that use it, before training starts. A sample over
+``max_length`` is never truncated: by default the preflight raises :class:`OverlongSampleError`
+naming the sample, its length and the budget; with ``skip_overlong=True`` it is dropped and
+counted. Records whose ``labels.target_source`` is ``"leaf_unsafe"`` (no safe target exists) are
+counted, and dropped with ``drop_leaf_unsafe=True``. No sample is ever replaced by another one.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from ccot.labels.prompt import answer_text, messages_for_variant
+from ccot.jsonl import read_numbered_records
+from ccot.labels.prompt import answer_text, image_paths, messages_for_variant
 from ccot.labels.schema import check_variant
-from ccot.model.processing import count_tokens, encode_for_training, render
+from ccot.model.processing import ImageLoadError, count_tokens, encode_for_training, render, verify_image
+
+RECORD_KEYS = ("id", "messages", "target", "labels")
+LEAF_UNSAFE = "leaf_unsafe"  # labels.target_source when no safe target exists (the least-bad leaf)
 
 
 class OverlongSampleError(ValueError):
     """A sample's token count exceeds ``data.max_length``."""
+
+
+class RecordError(ValueError):
+    """A record cannot be turned into a training example (the message names file, line and record)."""
+
+
+@dataclass(frozen=True)
+class SourcedRecord:
+    """A record and where it came from (``file:line``), for error messages."""
+
+    where: str
+    record: dict[str, Any]
+
+
+def read_split(path: str | Path) -> list[SourcedRecord]:
+    """The records of a split file, each with its ``file:line``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: a line is not JSON, not an object, or lacks ``id`` / ``messages`` / ``target`` /
+            ``labels`` (file and line named).
+    """
+    return [SourcedRecord(f"{path}:{lineno}", rec) for lineno, rec in read_numbered_records(path, RECORD_KEYS)]
 
 
 @dataclass(frozen=True)
@@ -42,17 +73,22 @@ class Example:
 
 @dataclass
 class PreflightReport:
-    """What the preflight kept and skipped, with the length distribution of all samples."""
+    """What the preflight kept, skipped and dropped, with the length distribution of all samples."""
 
     examples: list[Example]
-    skipped: list[tuple[str, int]] = field(default_factory=list)  # (sample id, tokens)
-    lengths: list[int] = field(default_factory=list)  # every sample, kept or not
+    skipped: list[tuple[str, int]] = field(default_factory=list)  # (sample id, tokens) over max_length
+    dropped: list[str] = field(default_factory=list)  # ids dropped as leaf_unsafe (drop_leaf_unsafe)
+    leaf_unsafe: int = 0  # records with labels.target_source == "leaf_unsafe", kept or dropped
+    lengths: list[int] = field(default_factory=list)  # every counted sample, kept or not
+    images_decoded: int = 0  # distinct image files decoded (0: not verified)
     max_length: int = 0
 
     def stats(self) -> dict[str, float]:
         a = np.asarray(self.lengths, dtype=float)
+        counts = {"skipped": len(self.skipped), "kept": len(self.examples), "leaf_unsafe": self.leaf_unsafe,
+                  "dropped_leaf_unsafe": len(self.dropped), "images_decoded": self.images_decoded}
         if a.size == 0:
-            return {"n": 0}
+            return {"n": 0, **counts}
         return {
             "n": int(a.size),
             "min": int(a.min()),
@@ -61,70 +97,147 @@ class PreflightReport:
             "max": int(a.max()),
             "mean": float(a.mean()),
             "budget": int(self.max_length),
-            "skipped": len(self.skipped),
-            "kept": len(self.examples),
+            **counts,
             "total_tokens_kept": int(sum(e.n_tokens for e in self.examples)),
         }
 
     def summary(self) -> str:
         s = self.stats()
         if s["n"] == 0:
-            return "preflight: no samples"
-        line = (
-            f"preflight: {s['n']} samples, tokens (text + image) min {s['min']} / median {s['median']:.0f} / "
-            f"p95 {s['p95']:.0f} / max {s['max']} (budget data.max_length={s['budget']})"
-        )
+            line = "preflight: no samples"
+        else:
+            line = (
+                f"preflight: {s['n']} samples, tokens (text + image) min {s['min']} / median {s['median']:.0f} / "
+                f"p95 {s['p95']:.0f} / max {s['max']} (budget data.max_length={s['budget']})"
+            )
         if self.skipped:
             worst = max(self.skipped, key=lambda x: x[1])
             line += f"; skipped {len(self.skipped)} over-long samples (longest {worst[0]}: {worst[1]} tokens)"
+        if self.leaf_unsafe:
+            fate = (f"dropped {len(self.dropped)} (data.drop_leaf_unsafe=true)" if self.dropped
+                    else "kept (data.drop_leaf_unsafe=false)")
+            line += f"; {self.leaf_unsafe} leaf_unsafe targets (no safe target exists): {fate}"
+        if self.images_decoded:
+            line += f"; {self.images_decoded} images decoded, all readable"
         return line
 
 
+def _as_sourced(records: Sequence[SourcedRecord | dict[str, Any]]) -> list[SourcedRecord]:
+    return [r if isinstance(r, SourcedRecord) else SourcedRecord(f"record {i + 1}", r) for i, r in enumerate(records)]
+
+
+def decode_images_once(paths_by_sample: dict[str, list[str]], workers: int = 8, progress: bool = False) -> int:
+    """Decode every distinct image once (threads; PIL releases the GIL while decoding).
+
+    Args:
+        paths_by_sample: sample id -> its image paths.
+        workers: decoding threads.
+        progress: show a tqdm bar.
+
+    Returns:
+        int: the number of distinct images decoded.
+
+    Raises:
+        ImageLoadError: listing every bad image (up to 10, then a count) with a sample that uses it.
+    """
+    from tqdm.auto import tqdm
+
+    users: dict[str, str] = {}
+    for sid, paths in paths_by_sample.items():
+        for p in paths:
+            users.setdefault(p, sid)
+
+    def check(path: str) -> str | None:
+        try:
+            verify_image(path)
+        except ImageLoadError as exc:
+            return str(exc)
+        return None
+
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        results = list(tqdm(pool.map(check, users), total=len(users), desc="preflight: decode images",
+                            disable=not progress or len(users) < 500, dynamic_ncols=True))
+    bad = [(p, msg) for p, msg in zip(users, results, strict=True) if msg is not None]
+    if bad:
+        listed = "\n".join(f"  {msg} (used by sample {users[p]})" for p, msg in bad[:10])
+        more = f"\n  ... and {len(bad) - 10} more" if len(bad) > 10 else ""
+        raise ImageLoadError(f"{len(bad)} of {len(users)} images cannot be decoded; fix or remove them before "
+                             f"training:\n{listed}{more}")
+    return len(users)
+
+
 def preflight(
-    records: list[dict[str, Any]],
+    records: Sequence[SourcedRecord | dict[str, Any]],
     processor,
     variant: str,
     min_pixels: int | None,
     max_pixels: int | None,
     max_length: int,
     skip_overlong: bool = False,
+    *,
+    drop_leaf_unsafe: bool = False,
+    verify_images: bool = True,
+    progress: bool = False,
 ) -> PreflightReport:
-    """Token-count every sample and apply the sequence budget (see the module docstring).
+    """Check and token-count every sample, decode every image once, apply the sequence budget.
 
     Args:
-        records: records in the ``docs/records.md`` format.
+        records: :func:`read_split` output (errors then name ``file:line``), or plain record dicts.
         processor: the Qwen2.5-VL processor training will use.
         variant: ``full`` | ``wo_cot`` | ``wo_cf`` | ``wo_meta``.
         min_pixels, max_pixels: the image budget.
         max_length: the sequence budget in tokens (text + image tokens).
         skip_overlong: drop over-budget samples instead of raising.
+        drop_leaf_unsafe: drop records whose ``labels.target_source`` is ``"leaf_unsafe"``.
+        verify_images: decode every distinct image once (``data.verify_images``).
+        progress: show a bar while decoding many images.
 
     Returns:
-        PreflightReport: the kept examples, the skipped ``(id, length)`` pairs and all lengths.
+        PreflightReport: the kept examples, the skipped ``(id, length)`` pairs, the dropped ids and
+        all lengths.
 
     Raises:
+        RecordError: a record's messages or target cannot be read (file, line and record named).
         OverlongSampleError: a sample exceeds ``max_length`` and ``skip_overlong`` is false.
-        ImageLoadError: an image is missing or unreadable.
+        ImageLoadError: an image is missing or cannot be decoded.
     """
     check_variant(variant)
     report = PreflightReport(examples=[], max_length=int(max_length))
-    for rec in records:
-        sid = str(rec.get("id"))
-        prompt = messages_for_variant(rec, variant, with_answer=False)
-        answer = answer_text(rec, variant)
+    paths: dict[str, list[str]] = {}
+    for item in _as_sourced(records):
+        rec = item.record
+        sid = str(rec.get("id")) if isinstance(rec, dict) else "?"
+        try:
+            if not isinstance(rec, dict):
+                raise TypeError(f"expected a record object, got {type(rec).__name__}")
+            source = (rec.get("labels") or {}).get("target_source")
+            prompt = messages_for_variant(rec, variant, with_answer=False)
+            answer = answer_text(rec, variant)
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+            what = f"missing key {exc}" if isinstance(exc, KeyError) else f"{type(exc).__name__}: {exc}"
+            raise RecordError(f"{item.where}: record {sid}: cannot build the {variant} example ({what}); "
+                              "see docs/records.md") from exc
+        if source == LEAF_UNSAFE:
+            report.leaf_unsafe += 1
+            if drop_leaf_unsafe:
+                report.dropped.append(sid)
+                continue
         full = prompt + [{"role": "assistant", "content": [{"type": "text", "text": answer}]}]
         n = count_tokens(processor, full, min_pixels, max_pixels, text=render(processor, full))
         report.lengths.append(n)
         if n > max_length:
             if not skip_overlong:
                 raise OverlongSampleError(
-                    f"sample {sid} is {n} tokens (text + image tokens) but data.max_length is {max_length}; "
-                    "samples are never truncated: raise data.max_length, lower data.max_pixels, "
+                    f"sample {sid} ({item.where}) is {n} tokens (text + image tokens) but data.max_length is "
+                    f"{max_length}; samples are never truncated: raise data.max_length, lower data.max_pixels, "
                     "or set data.skip_overlong=true to skip over-long samples"
                 )
             report.skipped.append((sid, n))
             continue
+        paths[sid] = image_paths(prompt)
         report.examples.append(Example(id=sid, prompt_messages=prompt, answer=answer, n_tokens=n))
+    if verify_images and paths:
+        report.images_decoded = decode_images_once(paths, progress=progress)
     return report
 
 

@@ -1,21 +1,25 @@
 """LoRA fine-tuning of Qwen2.5-VL on DeepAccident-CCoT records: THE training recipe.
 
-Read top to bottom: :func:`run` validates the config (before anything heavy), resolves the model,
-runs the data preflight, loads the model and applies LoRA, then trains with the transformers
-``Trainer`` (single process, or multi-GPU / DeepSpeed / FSDP under ``accelerate launch``) and
-saves the adapter.
+Read top to bottom: :func:`run` validates the config (pydantic, before anything heavy), decides
+what a resumed run continues from, resolves the model (the tiny base is pre-trained on the train
+split when needed), runs the data preflight on the train and val splits, loads the model and
+applies LoRA, then trains with the transformers ``Trainer`` (single process, or multi-GPU /
+DeepSpeed / FSDP under ``accelerate launch``), evaluating the val-split answer loss every
+``train.eval_every_steps``, and saves the adapter.
 
 Outputs in ``out_dir``:
 
 - ``adapter_model.safetensors`` + ``adapter_config.json`` (``save_pretrained``) and the processor;
-- ``config.yaml``: the resolved config; ``preflight.json``: the length distribution and skips;
+- ``config.yaml``: the resolved config; ``preflight.json``: length distribution, skips, drops;
 - ``train_log.jsonl``: one line per logging step (step, epoch, loss, lr, grad_norm, samples/s,
-  tokens/s) and a final summary line;
+  tokens/s), one per evaluation (step, val_loss), then a final summary line; each (kind, step)
+  appears once, also across resumptions;
+- ``loss.png``: train and val loss against the step;
 - ``checkpoint-<step>/`` every ``train.save_steps`` optimizer steps (``resume=true`` continues from
-  the last one with the same data order); ``runs/`` TensorBoard logs when tensorboard is installed.
+  the last readable one with the same data order); ``runs/`` TensorBoard logs when installed.
 
 A non-empty ``out_dir`` is refused unless ``resume=true`` (continue) or ``overwrite=true`` (replace a
-previous ccot run).
+previous ccot run). A finished run resumed with the same length settings says so and does nothing.
 """
 
 from __future__ import annotations
@@ -24,73 +28,167 @@ import importlib.util
 import json
 import logging
 import math
+import re
 import shutil
 import time
+import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator
 
-from ccot.config import config_hash, to_container
+from ccot.config import ConfigError, config_hash, to_container, validate_config
 
 log = logging.getLogger(__name__)
 
 # Keys that may change between an interrupted run and its resumption.
 _RESUME_FREE_KEYS = {"resume", "overwrite", "train.debug_stop_after_steps", "train.max_steps", "train.epochs",
-                     "train.save_steps", "train.logging_steps", "train.dataloader_num_workers"}
+                     "train.save_steps", "train.logging_steps", "train.dataloader_num_workers",
+                     "train.eval_every_steps", "data.verify_images", "model.cache_dir"}
+LOG_FILE = "train_log.jsonl"
+_CHECKPOINT = re.compile(r"^checkpoint-(\d+)$")
+
+__all__ = ["ConfigError", "run", "validate"]
 
 
-class ConfigError(ValueError):
-    """The training config cannot run (named key and the fix in the message)."""
+# --------------------------------------------------------------------------- config schema
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class TrainSection(_Section):
+    optimizer: str
+    lr: float = Field(gt=0)
+    weight_decay: float = Field(ge=0)
+    adam_betas: tuple[float, float]
+    lr_scheduler: str
+    warmup_ratio: float = Field(ge=0, lt=1)
+    epochs: float = Field(gt=0)
+    max_steps: int | None = Field(default=None, gt=0)
+    per_device_batch_size: int = Field(gt=0)
+    grad_accum: int = Field(gt=0)
+    max_grad_norm: float = Field(ge=0)
+    bf16: Literal["auto"] | StrictBool
+    gradient_checkpointing: StrictBool
+    logging_steps: int = Field(gt=0)
+    save_steps: int = Field(gt=0)
+    save_total_limit: int | None = Field(gt=0)
+    dataloader_num_workers: int = Field(ge=0)
+    debug_stop_after_steps: int | None = Field(gt=0)
+    eval_every_steps: int | None = Field(gt=0)
+
+    @field_validator("adam_betas")
+    @classmethod
+    def _betas(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not all(0.0 <= b < 1.0 for b in v):
+            raise ValueError("both betas must be in [0, 1)")
+        return v
+
+
+class DataSection(_Section):
+    dataset: str
+    variant: str
+    min_pixels: int | None = Field(gt=0)
+    max_pixels: int | None = Field(gt=0)
+    max_length: int = Field(gt=0)
+    skip_overlong: StrictBool
+    drop_leaf_unsafe: StrictBool
+    verify_images: StrictBool
+
+    @field_validator("variant")
+    @classmethod
+    def _variant(cls, v: str) -> str:
+        from ccot.labels.schema import VARIANTS
+
+        if v not in VARIANTS:
+            raise ValueError(f"expected one of {list(VARIANTS)}")
+        return v
+
+
+class LoraSection(_Section):
+    r: int = Field(gt=0)
+    alpha: float = Field(gt=0)
+    dropout: float = Field(ge=0, lt=1)
+    target_modules: list[str] = Field(min_length=1)
+    bias: Literal["none", "all", "lora_only"]
+    modules_to_save: list[str]
+    train_merger: StrictBool
+
+
+class ModelSection(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    name: str
+    path: str | None
+    build_if_missing: StrictBool
+    attn_implementation: str | None
+    min_pixels: int = Field(gt=0)
+    max_pixels: int = Field(gt=0)
+    max_length: int = Field(gt=0)
+
+
+class TrainConfig(BaseModel):
+    """The composed ``configs/train.yaml``: wrong types and ranges are refused naming the key."""
+
+    model_config = ConfigDict(extra="allow")
+    out_dir: str
+    resume: StrictBool
+    overwrite: StrictBool
+    seed: int
+    model: ModelSection
+    lora: LoraSection
+    train: TrainSection
+    data: DataSection
 
 
 # --------------------------------------------------------------------------- validation
 
 
-def validate(cfg: DictConfig) -> tuple[Path, Path, str | None]:
-    """Fail fast, before any model or distributed work: dataset, variant, out_dir policy.
+def validate(cfg: DictConfig) -> tuple[Path, Path, str | None, dict[str, Any] | None]:
+    """Fail fast, before any model or distributed work: types and ranges, dataset, out_dir policy, resume point.
 
     Returns:
-        tuple: ``(dataset_dir, out_dir, last_checkpoint or None)``.
+        tuple: ``(dataset_dir, out_dir, checkpoint to resume from or None, final log row of a
+        finished run that ``resume=true`` would only repeat, or None)``.
 
     Raises:
-        ConfigError: missing dataset, bad variant, or a non-empty ``out_dir`` without
-            ``resume=true`` / ``overwrite=true``.
+        ConfigError: missing or mistyped keys (e.g. ``overwrite=no``), missing dataset, a non-empty
+            ``out_dir`` without ``resume=true`` / ``overwrite=true``, or no readable checkpoint.
     """
-    from transformers.trainer_utils import get_last_checkpoint
-
-    from ccot.labels.schema import VARIANTS
-
     if OmegaConf.is_missing(cfg.data, "dataset"):
         raise ConfigError("data.dataset is required: the folder with train.jsonl from `ccot build` (data.dataset=DIR)")
-    dataset = Path(str(cfg.data.dataset)).expanduser()
-    if not (dataset / "train.jsonl").is_file():
-        raise ConfigError(f"data.dataset={dataset} has no train.jsonl (build one with `ccot build ... out_dir={dataset}`)")
-    if cfg.data.variant not in VARIANTS:
-        raise ConfigError(f"data.variant={cfg.data.variant!r}; expected one of {list(VARIANTS)}")
-    if not 0.0 <= float(cfg.train.warmup_ratio) < 1.0:
-        raise ConfigError(f"train.warmup_ratio={cfg.train.warmup_ratio} must be in [0, 1) (a fraction of the total steps)")
-    if cfg.train.max_steps is None and float(cfg.train.epochs) <= 0:
-        raise ConfigError(f"train.epochs={cfg.train.epochs} must be positive (or set train.max_steps)")
     if OmegaConf.is_missing(cfg, "out_dir"):
         raise ConfigError("out_dir is required (out_dir=DIR)")
-    out_dir = Path(str(cfg.out_dir)).expanduser()
-    if bool(cfg.resume) and bool(cfg.get("overwrite", False)):
+    checked = validate_config(cfg, TrainConfig)
+    if checked.model.min_pixels > checked.model.max_pixels:
+        raise ConfigError(f"model.min_pixels={checked.model.min_pixels} exceeds model.max_pixels={checked.model.max_pixels}")
+    dataset = Path(checked.data.dataset).expanduser()
+    if not (dataset / "train.jsonl").is_file():
+        raise ConfigError(f"data.dataset={dataset} has no train.jsonl (build one with `ccot build ... out_dir={dataset}`)")
+    if checked.train.eval_every_steps is not None and not (dataset / "val.jsonl").is_file():
+        raise ConfigError(f"train.eval_every_steps={checked.train.eval_every_steps} but {dataset} has no val.jsonl; "
+                          "set train.eval_every_steps=null or build a val split")
+    out_dir = Path(checked.out_dir).expanduser()
+    if checked.resume and checked.overwrite:
         raise ConfigError("resume=true and overwrite=true contradict each other; pick one")
-    last = None
+    last, finished = None, None
     if out_dir.exists() and any(out_dir.iterdir()):
-        if bool(cfg.resume):
-            last = get_last_checkpoint(str(out_dir))
+        if checked.resume:
             _check_resume_config(cfg, out_dir)
-        elif bool(cfg.get("overwrite", False)):
+            finished = finished_run(out_dir, cfg)
+            if finished is None:
+                last = resume_checkpoint(out_dir)
+        elif checked.overwrite:
             if not (out_dir / "config.yaml").is_file():
                 raise ConfigError(f"overwrite=true but {out_dir} does not look like a ccot training run (no config.yaml); "
                                   "remove it yourself or pick another out_dir")
         else:
             raise ConfigError(f"out_dir {out_dir} is not empty; pass resume=true to continue the run there, "
                               "overwrite=true to replace it, or choose another out_dir")
-    return dataset, out_dir, last
+    return dataset, out_dir, last, finished
 
 
 def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -116,6 +214,112 @@ def _check_resume_config(cfg: DictConfig, out_dir: Path) -> None:
             f"resume=true but the config differs from {saved_path} in {diff}; "
             "resume with the same settings or start a new out_dir"
         )
+
+
+# --------------------------------------------------------------------------- resume: checkpoints and the log
+
+
+def checkpoint_problem(ckpt: Path) -> str | None:
+    """Why ``ckpt`` cannot be resumed from, or ``None``: every file the Trainer loads is read once.
+
+    ``trainer_state.json`` must parse; every ``*.pt`` / ``*.pth`` (optimizer, scheduler, RNG
+    states) must load with ``torch.load(weights_only=True)``, as the Trainer loads it; every
+    ``*.safetensors`` (the adapter) must load.
+    """
+    from safetensors.torch import load_file
+    from transformers.trainer_pt_utils import safe_globals  # the allow-list the Trainer loads RNG states with
+
+    state = ckpt / "trainer_state.json"
+    if not state.is_file():
+        return "no trainer_state.json"
+    try:
+        json.loads(state.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        return f"trainer_state.json: {exc}"
+    for f in sorted(ckpt.iterdir()):
+        try:
+            if f.suffix in (".pt", ".pth"):
+                with safe_globals():
+                    torch.load(f, map_location="cpu", weights_only=True)
+            elif f.suffix == ".safetensors":
+                load_file(f)
+        except Exception as exc:  # torch / safetensors raise several types for cut or corrupt files
+            return f"{f.name}: {type(exc).__name__}: {str(exc).splitlines()[0][:120]}"
+    return None
+
+
+def resume_checkpoint(out_dir: Path) -> str | None:
+    """The newest readable ``checkpoint-<step>`` of ``out_dir`` (``None`` if there is none).
+
+    An unreadable checkpoint (a truncated ``optimizer.pt`` after a crash while saving) is passed
+    over with a warning naming the file, and the previous one is used.
+
+    Raises:
+        ConfigError: checkpoints exist but none is readable.
+    """
+    ckpts = sorted((int(m.group(1)), p) for p in out_dir.iterdir()
+                   if p.is_dir() and (m := _CHECKPOINT.match(p.name)))
+    problems = []
+    for _, path in reversed(ckpts):
+        problem = checkpoint_problem(path)
+        if problem is None:
+            for bad, why in problems:
+                msg = f"resume: {bad} is unreadable ({why}); resuming from the previous checkpoint {path.name}"
+                warnings.warn(msg, stacklevel=2)
+                log.warning(msg)
+            return str(path)
+        problems.append((path.name, problem))
+    if problems:
+        listed = "; ".join(f"{name}: {why}" for name, why in problems)
+        raise ConfigError(f"resume=true but no checkpoint in {out_dir} is readable ({listed}); "
+                          "remove them to start afresh, or overwrite=true")
+    return None
+
+
+def read_log(out_dir: Path) -> list[dict[str, Any]]:
+    """The rows of ``train_log.jsonl`` (an unterminated last line from a killed run is dropped)."""
+    path = out_dir / LOG_FILE
+    if not path.is_file():
+        return []
+    rows = []
+    for line in path.read_text(encoding="utf-8").split("\n")[:-1]:
+        if line.strip():
+            rows.append(json.loads(line))
+    return rows
+
+
+def row_kind(row: dict[str, Any]) -> str:
+    """``train`` (a logging step), ``val`` (an evaluation), ``summary`` (the Trainer's end row) or ``final``."""
+    if row.get("final"):
+        return "final"
+    if "val_loss" in row:
+        return "val"
+    if "loss" in row:
+        return "train"
+    return "summary"
+
+
+def prune_log(out_dir: Path, resume_step: int) -> int:
+    """Keep the log rows up to ``resume_step`` (the checkpoint resumed from); the resumed run rewrites the rest.
+
+    Returns:
+        int: the number of rows removed.
+    """
+    rows = read_log(out_dir)
+    keep = [r for r in rows if row_kind(r) in ("train", "val") and int(r["step"]) <= resume_step]
+    with open(out_dir / LOG_FILE, "w", encoding="utf-8") as f:
+        for r in keep:
+            f.write(json.dumps(r) + "\n")
+    return len(rows) - len(keep)
+
+
+def finished_run(out_dir: Path, cfg: DictConfig) -> dict[str, Any] | None:
+    """The final log row of a completed run in ``out_dir`` trained to the same length as ``cfg`` asks, else ``None``."""
+    final = next((r for r in reversed(read_log(out_dir)) if row_kind(r) == "final"), None)
+    if final is None or not (out_dir / "adapter_config.json").is_file():
+        return None
+    same_length = final.get("max_steps_cfg") == cfg.train.max_steps and final.get("epochs_cfg") == float(cfg.train.epochs)
+    return final if same_length else None
 
 
 # --------------------------------------------------------------------------- trainer pieces
@@ -161,23 +365,33 @@ def _callbacks(out_dir: Path, stop_after: int | None, is_main: bool):
     from transformers import TrainerCallback
 
     class JsonlLogger(TrainerCallback):
-        """Appends every training log to ``train_log.jsonl`` (main process only)."""
+        """Appends every training and evaluation log to ``train_log.jsonl`` (main process), each (kind, step) once."""
+
+        keymap = {"loss": "loss", "learning_rate": "lr", "grad_norm": "grad_norm",
+                  "samples_per_s": "samples_per_s", "tokens_per_s": "tokens_per_s",
+                  "eval_loss": "val_loss", "eval_runtime": "val_runtime_s",
+                  "train_loss": "train_loss", "train_runtime": "train_runtime_s"}
+
+        def __init__(self):
+            self.seen = {(row_kind(r), int(r["step"])) for r in read_log(out_dir) if "step" in r}
 
         def on_log(self, args, state, control, logs=None, **kwargs):
             if not state.is_world_process_zero or not logs:
                 return
             row = {"step": state.global_step, "epoch": round(float(state.epoch or 0), 4)}
-            keymap = {"loss": "loss", "learning_rate": "lr", "grad_norm": "grad_norm",
-                      "samples_per_s": "samples_per_s", "tokens_per_s": "tokens_per_s",
-                      "train_loss": "train_loss", "train_runtime": "train_runtime_s"}
-            row.update({new: logs[old] for old, new in keymap.items() if old in logs})
-            with open(out_dir / "train_log.jsonl", "a", encoding="utf-8") as f:
+            row.update({new: logs[old] for old, new in self.keymap.items() if old in logs})
+            key = (row_kind(row), row["step"])
+            if key in self.seen:  # e.g. the evaluation at the start of a resumed run
+                return
+            self.seen.add(key)
+            with open(out_dir / LOG_FILE, "a", encoding="utf-8") as f:
                 f.write(json.dumps(row) + "\n")
 
     class ProgressBar(TrainerCallback):
-        """A tqdm bar over optimizer steps showing loss and samples/s (single process / rank 0)."""
+        """A tqdm bar over optimizer steps showing loss, val loss and samples/s (single process / rank 0)."""
 
         bar = None
+        post: dict[str, str] = {}
 
         def on_train_begin(self, args, state, control, **kwargs):
             if state.is_world_process_zero:
@@ -188,11 +402,15 @@ def _callbacks(out_dir: Path, stop_after: int | None, is_main: bool):
                 self.bar.update(state.global_step - self.bar.n)
 
         def on_log(self, args, state, control, logs=None, **kwargs):
-            if self.bar is not None and logs and "loss" in logs:
-                post = {"loss": f"{logs['loss']:.4f}"}
+            if self.bar is None or not logs:
+                return
+            if "loss" in logs:
+                self.post["loss"] = f"{logs['loss']:.4f}"
                 if "samples_per_s" in logs:
-                    post["samples/s"] = f"{logs['samples_per_s']:.2f}"
-                self.bar.set_postfix(post)
+                    self.post["samples/s"] = f"{logs['samples_per_s']:.2f}"
+            if "eval_loss" in logs:
+                self.post["val_loss"] = f"{logs['eval_loss']:.4f}"
+            self.bar.set_postfix(self.post)
 
         def on_train_end(self, args, state, control, **kwargs):
             if self.bar is not None:
@@ -230,9 +448,11 @@ def training_arguments(cfg: DictConfig, out_dir: Path, bf16: bool):
 
     t = cfg.train
     tensorboard = importlib.util.find_spec("tensorboard") is not None
+    evaluate = t.eval_every_steps is not None
     return TrainingArguments(
         output_dir=str(out_dir),
         per_device_train_batch_size=int(t.per_device_batch_size),
+        per_device_eval_batch_size=int(t.per_device_batch_size),
         gradient_accumulation_steps=int(t.grad_accum),
         num_train_epochs=float(t.epochs),
         max_steps=int(t.max_steps) if t.max_steps is not None else -1,
@@ -248,6 +468,10 @@ def training_arguments(cfg: DictConfig, out_dir: Path, bf16: bool):
         use_cpu=not torch.cuda.is_available(),
         **_checkpointing_args(bool(t.gradient_checkpointing)),
         logging_steps=int(t.logging_steps),
+        eval_strategy="steps" if evaluate else "no",
+        eval_steps=int(t.eval_every_steps) if evaluate else None,
+        eval_on_start=evaluate,  # the val loss before any update: the first point of the curve
+        prediction_loss_only=True,  # the answer loss only; no logits are gathered
         save_strategy="steps",
         save_steps=int(t.save_steps),
         save_total_limit=t.save_total_limit,
@@ -262,6 +486,53 @@ def training_arguments(cfg: DictConfig, out_dir: Path, bf16: bool):
     )
 
 
+def plot_losses(rows: list[dict[str, Any]], path: Path, title: str = "") -> Path | None:
+    """``loss.png``: the train loss of every logging step and the val answer loss of every evaluation.
+
+    Returns:
+        Path | None: ``path``, or ``None`` when the log holds no loss yet.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    train = [(r["step"], r["loss"]) for r in rows if row_kind(r) == "train"]
+    val = [(r["step"], r["val_loss"]) for r in rows if row_kind(r) == "val"]
+    if not train and not val:
+        return None
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    if train:
+        ax.plot(*zip(*train, strict=True), lw=1.0, alpha=0.8, label="train loss (per logging step)")
+    if val:
+        ax.plot(*zip(*val, strict=True), "o-", lw=1.6, ms=4, label="val answer loss")
+    ax.set_xlabel("optimizer step")
+    ax.set_ylabel("cross-entropy per answer token")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _model_path(cfg: DictConfig, dataset_dir: Path, state) -> str:
+    """The base model: ``model.path``, or (``path: null`` + ``build_if_missing``) the tiny base pre-trained on the train split."""
+    from ccot.model.loading import resolve_model_path
+
+    if cfg.model.path is not None:
+        return resolve_model_path(cfg.model)
+    if not cfg.model.get("build_if_missing"):
+        raise ConfigError(f"model.path is null for model={cfg.model.name}; give model.path=ID_OR_DIR")
+    from ccot.train.tiny_base import ensure_tiny_base
+
+    with state.main_process_first():  # rank 0 builds, the others then find it in the cache
+        return str(ensure_tiny_base(cfg.model, dataset_dir, progress=state.is_main_process))
+
+
 # --------------------------------------------------------------------------- the recipe
 
 
@@ -269,22 +540,26 @@ def run(cfg: DictConfig) -> int:
     """LoRA fine-tuning of Qwen2.5-VL on C-CoT records.
 
     ``ccot train data.dataset=DIR out_dir=OUT [experiment=ccot_full|wo_cot|wo_cf|wo_meta]
-    [model=qwen2_5_vl_7b] [resume=true|overwrite=true]``; multi-GPU:
+    [model=qwen2_5_vl_7b] [train=tiny lora=tiny] [resume=true|overwrite=true]``; multi-GPU:
     ``accelerate launch --config_file configs/accelerate/ddp_4gpu.yaml -m ccot.cli train ...``.
-    Writes the adapter, processor, config.yaml, preflight.json, train_log.jsonl and checkpoints
-    to ``out_dir`` (see docs/training.md).
+    Writes the adapter, processor, config.yaml, preflight.json, train_log.jsonl, loss.png and
+    checkpoints to ``out_dir`` (see docs/training.md).
     """
     from accelerate import PartialState
     from transformers import PrinterCallback, set_seed
 
-    from ccot.jsonl import read_records
     from ccot.model.collate import SFTCollator
-    from ccot.model.loading import load_model, load_processor, resolve_model_path
+    from ccot.model.loading import load_model, load_processor
     from ccot.model.lora import apply_lora
-    from ccot.train.data import SFTDataset, preflight
+    from ccot.train.data import SFTDataset, preflight, read_split
 
-    # 1) fail fast: config and out_dir policy, before any model or process-group work
-    dataset_dir, out_dir, last_ckpt = validate(cfg)
+    # 1) fail fast: config types and ranges, out_dir policy, resume point, before any model or process-group work
+    dataset_dir, out_dir, last_ckpt, finished = validate(cfg)
+    if finished is not None:
+        print(f"resume: the run in {out_dir} already finished at step {finished['step']} "
+              f"(train_log.jsonl's final line; adapter saved); nothing to do. Raise train.max_steps or "
+              "train.epochs to train further, or pass overwrite=true to start again.")
+        return 0
     bf16 = _precision(cfg.train)
     args = training_arguments(cfg, out_dir, bf16)  # sets up the process group (torchrun / accelerate launch)
     _ = args.world_size
@@ -293,34 +568,49 @@ def run(cfg: DictConfig) -> int:
     logging.basicConfig(level=logging.INFO if is_main else logging.WARNING, format="%(message)s")
     state.wait_for_everyone()  # every rank has checked out_dir before rank 0 writes into it
     if is_main:
-        if bool(cfg.get("overwrite", False)) and out_dir.exists():
+        if bool(cfg.overwrite) and out_dir.exists():
             shutil.rmtree(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         OmegaConf.save(cfg, out_dir / "config.yaml", resolve=True)
+        if cfg.resume:
+            step = int(_CHECKPOINT.match(Path(last_ckpt).name).group(1)) if last_ckpt else 0
+            dropped = prune_log(out_dir, step)
+            if dropped:
+                print(f"resume: {dropped} log rows after step {step} removed (the resumed run writes them again)")
     state.wait_for_everyone()
     if cfg.resume:
         print(f"resume: {'from ' + last_ckpt if last_ckpt else 'no checkpoint in ' + str(out_dir) + ', starting fresh'}")
     set_seed(int(cfg.seed))
 
-    # 2) model path and processor (the tiny model is built on the fly when missing)
-    with state.main_process_first():
-        model_path = resolve_model_path(cfg.model)
+    # 2) model path and processor (the tiny base is pre-trained on the train split when missing)
+    model_path = _model_path(cfg, dataset_dir, state)
     d = cfg.data
     processor = load_processor(model_path, d.min_pixels, d.max_pixels)
 
-    # 3) data preflight: exact token counts, no truncation, no substitution
-    records = read_records(dataset_dir / "train.jsonl")
-    report = preflight(records, processor, d.variant, d.min_pixels, d.max_pixels, int(d.max_length),
-                       bool(d.skip_overlong))
+    # 3) data preflight: records checked, every image decoded once, exact token counts, no truncation
+    common = dict(processor=processor, variant=d.variant, min_pixels=d.min_pixels, max_pixels=d.max_pixels,
+                  max_length=int(d.max_length), skip_overlong=bool(d.skip_overlong),
+                  drop_leaf_unsafe=bool(d.drop_leaf_unsafe), verify_images=bool(d.verify_images), progress=is_main)
+    report = preflight(read_split(dataset_dir / "train.jsonl"), **common)
+    val_report = None
+    if cfg.train.eval_every_steps is not None:
+        val_report = preflight(read_split(dataset_dir / "val.jsonl"), **common)
     if is_main:
         print(report.summary())
-        (out_dir / "preflight.json").write_text(json.dumps(
-            {**report.stats(), "variant": d.variant, "skipped_ids": report.skipped}, indent=2))
+        pre = {**report.stats(), "variant": d.variant, "skipped_ids": report.skipped, "dropped_ids": report.dropped}
+        if val_report is not None:
+            print(val_report.summary().replace("preflight:", "preflight (val):", 1))
+            pre["val"] = {**val_report.stats(), "skipped_ids": val_report.skipped, "dropped_ids": val_report.dropped}
+        (out_dir / "preflight.json").write_text(json.dumps(pre, indent=2))
     if not report.examples:
-        raise ConfigError(f"no training sample left after the preflight ({len(report.skipped)} skipped as over-long)")
+        raise ConfigError(f"no training sample left after the preflight ({len(report.skipped)} skipped as over-long, "
+                          f"{len(report.dropped)} dropped as leaf_unsafe)")
+    if val_report is not None and not val_report.examples:
+        raise ConfigError("train.eval_every_steps is set but no val sample is left after the preflight")
     train_ds = SFTDataset(report.examples, processor, d.min_pixels, d.max_pixels)
+    val_ds = SFTDataset(val_report.examples, processor, d.min_pixels, d.max_pixels) if val_report else None
 
-    # 4) model + LoRA (vision tower frozen; adapters on the language model only)
+    # 4) model + LoRA (vision tower frozen; adapters on the language model, plus lora.modules_to_save)
     t = cfg.train
     model = load_model(model_path, dtype=torch.bfloat16 if bf16 else torch.float32,
                        attn_implementation=cfg.model.get("attn_implementation"))
@@ -336,31 +626,43 @@ def run(cfg: DictConfig) -> int:
         model=model,
         args=args,
         train_dataset=train_ds,
+        eval_dataset=val_ds,
         data_collator=SFTCollator(pad_token_id=processor.tokenizer.pad_token_id),
         processing_class=processor,
         callbacks=_callbacks(out_dir, t.debug_stop_after_steps, is_main),
     )
     trainer.remove_callback(PrinterCallback)  # logs go to train_log.jsonl and the bar, not raw dicts
     if is_main:
-        total = int(t.max_steps) if t.max_steps is not None else steps_per_epoch * math.ceil(float(t.epochs))
+        total = int(t.max_steps) if t.max_steps is not None else math.ceil(steps_per_epoch * float(t.epochs))
+        val_note = (f", val answer loss on {len(val_ds)} samples every {t.eval_every_steps} steps"
+                    if val_ds is not None else "")
         print(f"training {len(train_ds)} samples x {t.epochs} epochs on {world} process(es): "
               f"{steps_per_epoch} optimizer steps per epoch, ~{total} steps, bf16={bf16}, "
-              f"effective batch {int(t.per_device_batch_size) * world * int(t.grad_accum)}")
+              f"effective batch {int(t.per_device_batch_size) * world * int(t.grad_accum)}{val_note}")
 
-    # 6) train (resume from the last checkpoint, same data order: seeded sampler + skipped batches)
+    # 6) train (resume from the last readable checkpoint, same data order: seeded sampler + skipped batches)
     result = trainer.train(resume_from_checkpoint=last_ckpt)
     stopped_early = t.debug_stop_after_steps is not None and trainer.state.global_step < trainer.state.max_steps
 
-    # 7) save: adapter + processor (a debug stop leaves only its checkpoint, like a killed job)
+    # 7) save: adapter + processor (a debug stop leaves only its checkpoint, like a killed job), loss curve
     if not stopped_early:
         trainer.save_model(str(out_dir))
         if is_main:
             processor.save_pretrained(str(out_dir))
+            rows = read_log(out_dir)
+            val = [r["val_loss"] for r in rows if row_kind(r) == "val"]
             summary = {"final": True, "step": trainer.state.global_step, "train_loss": result.training_loss,
-                       "config_hash": config_hash(cfg), "model_path": model_path,
-                       "samples": len(train_ds), "skipped_overlong": len(report.skipped)}
-            with open(out_dir / "train_log.jsonl", "a", encoding="utf-8") as f:
+                       "val_loss_first": val[0] if val else None, "val_loss_last": val[-1] if val else None,
+                       "max_steps": trainer.state.max_steps, "max_steps_cfg": t.max_steps,
+                       "epochs_cfg": float(t.epochs), "config_hash": config_hash(cfg), "model_path": model_path,
+                       "samples": len(train_ds), "val_samples": len(val_ds) if val_ds is not None else 0,
+                       "skipped_overlong": len(report.skipped), "dropped_leaf_unsafe": len(report.dropped)}
+            with open(out_dir / LOG_FILE, "a", encoding="utf-8") as f:
                 f.write(json.dumps(summary) + "\n")
             print(f"adapter and processor saved to {out_dir}")
+    if is_main:
+        title = f"{d.variant} variant, {len(train_ds)} train / {len(val_ds) if val_ds is not None else 0} val samples"
+        if plot_losses(read_log(out_dir), out_dir / "loss.png", title) is not None:
+            print(f"loss curve: {out_dir / 'loss.png'}")
     state.wait_for_everyone()
     return 0
