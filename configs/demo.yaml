@@ -14,7 +14,7 @@ eval_batch_size: 8
 max_new_tokens: 400      # greedy decoding budget (a full-variant answer is ~100 tokens of the tiny tokenizer)
 viz_limit: 6             # samples drawn per visualised run
 extra:
-  simulate: [progress=false]
+  simulate: [progress=false, "agents=[ego_vehicle]"]   # the agents build reads (build.agents); all five: drop it
   build: [progress=false]
   make_tiny_model: [progress=false]
   train: [train=tiny, lora=tiny]

@@ -55,7 +55,7 @@ def make_records(workdir: Path, width: int, height: int, num_scenarios: int) -> 
     sim_cfg = dataclasses.replace(SimConfig(), image_width=width, image_height=height, agents=("ego_vehicle",))
     simulate(workdir / "sim", num_scenarios=num_scenarios, seed=0, progress=False, cfg=sim_cfg)
     out = workdir / "dataset"
-    build_dataset(compose("build", [f"data_root={workdir / 'sim'}", f"out_dir={out}", "progress=false"]),
+    build_dataset(compose("build", [f"data_root={workdir / 'sim'}", f"dataset={out}", "progress=false"]),
                   progress=False)
     return out
 

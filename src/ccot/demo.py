@@ -259,7 +259,7 @@ def run(cfg: DictConfig) -> int:
     st = {k: list(v) for k, v in checked.extra.items()}
     _stage("simulate", "simulate", [f"out_dir={d['sim']}", f"seed={cfg.seed}", f"num_scenarios={cfg.num_scenarios}",
                                     *st.get("simulate", [])])
-    _stage("build", "build", [f"data_root={d['sim']}", f"out_dir={d['dataset']}", *st.get("build", [])])
+    _stage("build", "build", [f"data_root={d['sim']}", f"dataset={d['dataset']}", *st.get("build", [])])
 
     # the tiny base: its language model pre-trained on the train split's text (cached by the data's hash)
     tiny_overrides = [f"dataset={d['dataset']}", *st.get("make_tiny_model", [])]

@@ -1,6 +1,6 @@
 """Chat messages -> Qwen2.5-VL processor inputs, shared by training and inference.
 
-Stage contract: a message list in the Qwen chat format (``ccot.labels.prompt``) -> the processor's
+Stage contract: a message list in the Qwen chat format (``ccot.prompts``) -> the processor's
 tensors. Text always goes through ``processor.apply_chat_template`` (the processor's own template,
 the same one inference uses), images through the processor with an explicit pixel budget. Nothing
 is ever truncated and no sample is ever replaced by another: a missing or unreadable image raises
@@ -21,7 +21,7 @@ from typing import Any
 
 import torch
 
-from ccot.labels.prompt import image_paths
+from ccot.prompts import image_paths
 
 IGNORE_INDEX = -100
 Messages = list[dict[str, Any]]

@@ -26,9 +26,10 @@ import numpy as np
 import torch
 
 from ccot.jsonl import read_numbered_records
-from ccot.labels.prompt import answer_text, image_paths, messages_for_variant
+from ccot.labels.prompt import answer_text, messages_for_variant
 from ccot.labels.schema import check_variant
 from ccot.model.processing import ImageLoadError, count_tokens, encode_for_training, render, verify_image
+from ccot.prompts import image_paths
 
 RECORD_KEYS = ("id", "messages", "target", "labels")
 LEAF_UNSAFE = "leaf_unsafe"  # labels.target_source when no safe target exists (the least-bad leaf)

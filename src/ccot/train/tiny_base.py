@@ -34,7 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from ccot.config import ConfigError, to_container, validate_config
 from ccot.jsonl import read_records
-from ccot.labels.prompt import load_template, messages_for_variant
+from ccot.labels.prompt import messages_for_variant
 from ccot.labels.schema import (
     ACTIONS,
     LEAF_ORDER,
@@ -45,6 +45,7 @@ from ccot.labels.schema import (
     target_to_json,
 )
 from ccot.model.tiny import PretrainConfig, build_info, make_tiny_model
+from ccot.prompts import TEMPLATE_NAMES, load_template
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +103,7 @@ def vocabulary_texts(seed: int = 0, n_targets: int = 24) -> list[str]:
     follow the prompt's ``[[x, y], ...]`` with 2 decimals.
     """
     rng = random.Random(seed)
-    texts = [load_template(name) for name in ("system", "user", *(f"task_{v}" for v in VARIANTS))]
+    texts = [load_template(name) for name in TEMPLATE_NAMES]
     # every integer part and 1- or 2-digit fraction the targets and prompts write (twice: BPE merges pairs seen twice)
     numbers = " ".join([str(i) for i in range(-120, 201)] + ["-0"] + [f".{f:02d}" for f in range(100)]
                        + [f".{f}" for f in range(10)])
