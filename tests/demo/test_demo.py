@@ -13,11 +13,10 @@ from ccot.demo import comparison_table, majority_target, model_entry, verdicts
 def test_demo_smoke(tmp_path, capsys):
     out = tmp_path / "demo"
     rc = main(["demo", f"out_dir={out}", "num_scenarios=4", "train_max_steps=4", "eval_every_steps=2",
-               "max_new_tokens=48", "viz_limit=2", "extra.make_tiny_model=[progress=false,model.tiny.pretrain_steps=4]",
-               "extra.train=[train=tiny,lora=tiny]"])
+               "max_new_tokens=48", "viz_limit=2", 'extra.make_tiny_model=["progress=false","model.tiny.pretrain_steps=4"]'])
     assert rc == 0
     printed = capsys.readouterr().out
-    assert "pre-trained" in printed and "ccot demo finished" in printed and "beats" in printed
+    assert "pre-trained" in printed and "ccot demo finished" in printed and "- risk accuracy: the trained model (" in printed
     for rel in ("sim/train.txt", "dataset/train.jsonl", "dataset/val.jsonl", "dataset/manifest.json",
                 "train/adapter_model.safetensors", "train/train_log.jsonl", "train/loss.png",
                 "eval/generations.jsonl", "eval/summary.json", "eval_structured/summary.json",

@@ -42,7 +42,7 @@ def test_structured_generation_is_always_schema_valid(pretrained_tiny, ccot_data
     records = read_records(ccot_dataset / "val.jsonl") + read_records(ccot_dataset / "train.jsonl")
     loaded = load_for_inference(str(pretrained_tiny), dtype="float32", device="cpu")
     out = generate_hf(records, tmp_path / "gen.jsonl", model=str(pretrained_tiny), variant=variant, batch_size=4,
-                      max_new_tokens=300, loaded=loaded, structured=True)
+                      max_new_tokens=1024, loaded=loaded, structured=True)
     assert set(out) == {r["id"] for r in records}
     for text in out.values():
         VARIANT_MODELS[variant].model_validate_json(text)  # raises unless schema-valid
@@ -53,7 +53,7 @@ def test_ccot_eval_structured_switch(pretrained_tiny, ccot_dataset, tmp_path):
 
     out = tmp_path / "ev"
     assert main(["eval", f"dataset={ccot_dataset}", f"model_path={pretrained_tiny}", f"out_dir={out}", "structured=true",
-                 "max_new_tokens=300", "batch_size=4", "variant=wo_cot", "print_summary=false"]) == 0
+                 "max_new_tokens=1024", "batch_size=4", "variant=wo_cot", "print_summary=false"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["run"]["structured"] is True
     assert summary["subsets"]["mixed"]["schema_invalid_rate"] == 0.0

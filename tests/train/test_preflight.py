@@ -133,6 +133,8 @@ def test_bad_records_name_file_and_line(processor, ccot_dataset, tmp_path):
 
 def test_leaf_unsafe_samples_are_counted_and_dropped_on_request(processor, records):
     marked = json.loads(json.dumps(records))
+    for rec in marked:
+        rec["labels"]["target_source"] = "leaf"
     marked[0]["labels"]["target_source"] = "leaf_unsafe"
     marked[3]["labels"]["target_source"] = "leaf_unsafe"
     kept = preflight(marked, processor, "wo_cot", *BUDGET, max_length=4096)
@@ -148,6 +150,8 @@ def test_run_writes_drops_to_preflight_json(ccot_dataset, tiny_model, tmp_path):
     data = tmp_path / "d"
     data.mkdir()
     recs = [json.loads(line) for line in (ccot_dataset / "train.jsonl").read_text().splitlines()]
+    for rec in recs:
+        rec["labels"]["target_source"] = "expert"
     recs[1]["labels"]["target_source"] = "leaf_unsafe"
     (data / "train.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
     out = tmp_path / "r"

@@ -16,7 +16,9 @@ Backends:
 outputs, the HF backend through xgrammar (the engine behind vLLM's structured outputs) as a
 ``LogitsProcessor`` over the model's vocabulary, compact JSON (separators ``,`` and ``:``, no
 whitespace), the schema's key order, and ``<|im_end|>`` allowed only once the object is complete.
-A constrained answer is schema-valid whenever it ends within ``max_new_tokens``.
+The schema bounds every string, list and number, so a constrained answer always ends, and ends
+schema-valid; only a ``max_new_tokens`` shorter than what the model writes cuts it off (then it
+counts as a parse failure, like any other).
 
 Each batch's texts are appended to the output file as soon as they are decoded; a rerun skips the
 ids already present, so an interrupted run resumes where it stopped.

@@ -196,15 +196,23 @@ def target_to_json(target: dict[str, Any] | BaseModel, variant: str = "full") ->
 
 
 # Bounds of the decoding schema (json_schema), so that constrained decoding always ends: the
-# labeller's free-text values are a few words, and it names one critical object (or none).
+# labeller's free-text values are a few words, it names one critical object (or none), and its
+# numbers (metres, seconds, actor ids) are far inside these ranges.
 MAX_TEXT_CHARS = 40
 MAX_CRITICAL_OBJECTS = 4
+MAX_ABS_NUMBER = 10_000.0
+MAX_ABS_INTEGER = 10**9
 
 
 def _bound(node: Any) -> None:
     if isinstance(node, dict):
-        if node.get("type") == "string" and not {"enum", "const"} & set(node):
+        kind = node.get("type")
+        if kind == "string" and not {"enum", "const"} & set(node):
             node.setdefault("maxLength", MAX_TEXT_CHARS)
+        elif kind in ("number", "integer"):
+            limit = MAX_ABS_NUMBER if kind == "number" else MAX_ABS_INTEGER
+            node.setdefault("minimum", -limit)
+            node.setdefault("maximum", limit)
         for value in node.values():
             _bound(value)
     elif isinstance(node, list):
@@ -219,8 +227,10 @@ def json_schema(variant: str = "full") -> dict[str, Any]:
     ``counterfactual_reasoning`` is the 9 leaves in :data:`LEAF_ORDER` (``prefixItems``, each
     leaf's ``short`` / ``long`` a ``const``), so a decoder constrained by it can only write
     answers the model validates; and bounded, so that such a decoder cannot write forever inside
-    a string or a list: free-text strings at most :data:`MAX_TEXT_CHARS` characters,
-    ``critical_objects`` at most :data:`MAX_CRITICAL_OBJECTS` entries.
+    a string, a list or a number: free-text strings at most :data:`MAX_TEXT_CHARS` characters,
+    ``critical_objects`` at most :data:`MAX_CRITICAL_OBJECTS` entries, numbers within
+    ``±MAX_ABS_NUMBER`` and integers within ``±MAX_ABS_INTEGER`` (which grammar engines such as
+    xgrammar turn into a bounded number of digits).
     """
     schema = VARIANT_MODELS[check_variant(variant)].model_json_schema()
     _bound(schema)
