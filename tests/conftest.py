@@ -8,6 +8,9 @@ import pytest
 
 for _var in ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE", "HF_DATASETS_OFFLINE"):
     os.environ.setdefault(_var, "1")
+# Idle OpenMP threads sleep instead of spinning (read when torch loads): on a shared 2-core machine a
+# spinning torch thread waits for its descheduled twin and CPU steps run ~10x slower (docs/training.md).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 @pytest.fixture(scope="session")

@@ -14,6 +14,7 @@ What the numbers can and cannot show is written in README ("About the demo's num
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import time
 from collections import Counter
@@ -28,9 +29,10 @@ from ccot.config import compose, validate_config
 
 DISCLAIMER = (
     "NOTE: the tiny Qwen2.5-VL (0.5 M parameters, its language model pre-trained for a minute on the train\n"
-    "split's text) is fine-tuned for minutes on CPU on a few dozen samples. Its numbers show that training\n"
-    "moves it in the right direction against its untrained base and blind baselines on this tiny val split,\n"
-    "not what C-CoT achieves; the model-free baselines' numbers are meaningful on the simulated data."
+    "split's text) is fine-tuned for minutes on CPU on a few dozen samples. Training visibly changes it (it\n"
+    "learns to write parseable answers; the train loss falls), but on a val split this small its accuracies\n"
+    "are within a sample or two of its untrained base and the blind baselines: they say nothing about\n"
+    "C-CoT. The model-free baselines' numbers are meaningful on the simulated data (README)."
 )
 VARIANT = "full"
 SUBSET = "mixed"
@@ -242,6 +244,10 @@ def run(cfg: DictConfig) -> int:
     untrained_structured/ (the pre-trained base without adapter), baselines/ (incl. majority/),
     tables/, viz/, viz_baseline/, demo_summary.json and demo_summary.md.
     """
+    # Idle OpenMP threads sleep instead of spinning: on a busy 2-core machine a spinning torch thread
+    # waits for its descheduled twin, and a step took 10x longer (2.9 s vs 0.30 s measured). Read
+    # when torch loads, so it holds when the demo is the first to import torch (`make demo`).
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from ccot.train.tiny_base import ensure_tiny_base
 
     checked = validate_config(cfg, DemoConfig)
