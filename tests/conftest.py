@@ -8,6 +8,9 @@ import pytest
 
 for _var in ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE", "HF_DATASETS_OFFLINE"):
     os.environ.setdefault(_var, "1")
+# Idle OpenMP threads sleep instead of spinning (read when torch loads): on a shared 2-core machine a
+# spinning torch thread waits for its descheduled twin and CPU steps run ~10x slower (docs/training.md).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 @pytest.fixture(scope="session")
@@ -20,10 +23,18 @@ def tiny_model(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def ccot_dataset(tmp_path_factory):
-    """A dataset folder with train.jsonl (4 records) and val.jsonl (2), 12 real JPEGs per record."""
+    """A dataset folder with train.jsonl (4 records) and val.jsonl (4), 12 real JPEGs per record."""
     from tests.fixtures.tiny_model import dataset_dir
 
     return dataset_dir(tmp_path_factory.getbasetemp())
+
+
+@pytest.fixture(scope="session")
+def pretrained_tiny(tmp_path_factory, ccot_dataset):
+    """The tiny base whose language model was pre-trained (briefly) on ``ccot_dataset``'s train split."""
+    from tests.fixtures.tiny_model import pretrained_tiny_dir
+
+    return pretrained_tiny_dir(tmp_path_factory.getbasetemp(), ccot_dataset)
 
 
 @pytest.fixture(scope="session")
