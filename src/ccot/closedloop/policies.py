@@ -175,7 +175,7 @@ class VLLMModelPolicy(Policy):
         if self._llm is None:
             from vllm import LLM
 
-            from ccot.eval.generate import base_model_of_adapter
+            from ccot.model.loading import base_model_of_adapter
 
             m = self.mcfg
             model = m.model_path or base_model_of_adapter(m.adapter)

@@ -4,9 +4,8 @@ Backends:
 
 - ``hf`` (default): transformers ``generate`` with greedy decoding, batched, left-padded. The model
   is a fine-tuned LoRA adapter over its base, a merged model, or any HF image-text-to-text model
-  id/path used zero-shot. Loading goes through ``ccot.model.loading.load_for_inference`` when the
-  trainer's module provides it, else through ``AutoProcessor`` / ``AutoModelForImageTextToText`` /
-  ``peft.PeftModel`` here. Qwen-family prompts are built with ``ccot.model.processing.prompt_inputs``
+  id/path used zero-shot. Loading goes through ``ccot.model.loading.load_for_inference``, the one
+  loading path train, merge and the tiny model share. Qwen-family prompts are built with ``ccot.model.processing.prompt_inputs``
   (the trainer's pixel budget and template); other families through the processor's own
   ``apply_chat_template``.
 - ``vllm``: optional, import-guarded; greedy. vLLM is not a ccot dependency.
@@ -93,55 +92,19 @@ def prompt_messages(record: dict[str, Any], variant: str, family: dict[str, Any]
 # HF backend
 
 
-def base_model_of_adapter(adapter_dir: str | Path) -> str:
-    """``base_model_name_or_path`` of a PEFT adapter directory."""
-    cfg_path = Path(adapter_dir) / "adapter_config.json"
-    if not cfg_path.is_file():
-        raise FileNotFoundError(f"{cfg_path} not found: adapter= must be a PEFT adapter directory")
-    base = json.loads(cfg_path.read_text()).get("base_model_name_or_path")
-    if not base:
-        raise ValueError(f"{cfg_path} names no base_model_name_or_path; pass model_path=BASE explicitly")
-    return base
-
-
 def load_model(model: str | None, adapter: str | None = None, dtype: str = "auto", device: str = "auto",
                trust_remote_code: bool = False):
     """``(model, processor)`` for inference: a base/merged/zero-shot model, optionally with a LoRA adapter.
 
-    Uses ``ccot.model.loading.load_for_inference`` when it exists (the trainer's loader).
+    The one loading path (:func:`ccot.model.loading.load_for_inference`, as train, merge and the tiny
+    model use); ``device="auto"`` is CUDA when available, else CPU.
     """
-    if model is None:
-        if adapter is None:
-            raise ValueError("set model_path=ID_OR_PATH, adapter=DIR, or generations=FILE (scoring only)")
-        model = base_model_of_adapter(adapter)
-    try:
-        from ccot.model.loading import load_for_inference  # the trainer's loader, when present
-    except ImportError:
-        load_for_inference = None
-    if load_for_inference is not None and not trust_remote_code:
-        return load_for_inference(model, adapter_dir=adapter, dtype=dtype, device=None if device == "auto" else device)
+    from ccot.model.loading import load_for_inference
 
-    import torch
-    from transformers import AutoModelForImageTextToText, AutoProcessor
-
-    torch_dtype = {"auto": "auto", "bf16": torch.bfloat16, "bfloat16": torch.bfloat16, "fp16": torch.float16,
-                   "float16": torch.float16, "fp32": torch.float32, "float32": torch.float32}[str(dtype)]
-    if torch_dtype == "auto":
-        torch_dtype = torch.bfloat16 if torch.cuda.is_available() else torch.float32
-    processor = AutoProcessor.from_pretrained(adapter if adapter and (Path(adapter) / "tokenizer_config.json").is_file() else model,
-                                              trust_remote_code=trust_remote_code)
-    kwargs: dict[str, Any] = {"dtype": torch_dtype, "trust_remote_code": trust_remote_code}
-    if device == "auto" and torch.cuda.is_available():
-        kwargs["device_map"] = "auto"
-    net = AutoModelForImageTextToText.from_pretrained(model, **kwargs)
-    if adapter:
-        from peft import PeftModel
-
-        net = PeftModel.from_pretrained(net, adapter)
-    if device not in ("auto",):
-        net = net.to(device)
-    net.eval()
-    return net, processor
+    if model is None and adapter is None:
+        raise ValueError("set model_path=ID_OR_PATH, adapter=DIR, or generations=FILE (scoring only)")
+    return load_for_inference(model, adapter_dir=adapter, dtype=dtype, device=None if device == "auto" else device,
+                              trust_remote_code=trust_remote_code)
 
 
 def _batch_inputs(processor, batch: Sequence[Messages], family: dict[str, Any], min_pixels, max_pixels):
@@ -309,6 +272,8 @@ def generate_vllm(records: Sequence[dict[str, Any]], out_path: str | Path, *, mo
     if model is None:
         if adapter is None:
             raise ValueError("backend=vllm needs model_path= (a merged model, or the base with adapter=)")
+        from ccot.model.loading import base_model_of_adapter
+
         model = base_model_of_adapter(adapter)
     n_images = max(len([it for m in prompt_messages(r, variant, family) for it in m["content"] if it.get("type") == "image"])
                    for r in todo[:1])

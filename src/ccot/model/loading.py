@@ -68,11 +68,12 @@ def resolve_model_path(model_cfg: Mapping[str, Any]) -> str:
     return path  # a hub id, e.g. Qwen/Qwen2.5-VL-7B-Instruct (needs the hub cache when offline)
 
 
-def load_processor(path: str, min_pixels: int | None = None, max_pixels: int | None = None):
+def load_processor(path: str, min_pixels: int | None = None, max_pixels: int | None = None,
+                   trust_remote_code: bool = False):
     """``AutoProcessor.from_pretrained(path)``; with a budget, the image processor's ``size`` is set to it."""
     from transformers import AutoProcessor
 
-    processor = AutoProcessor.from_pretrained(path)
+    processor = AutoProcessor.from_pretrained(path, trust_remote_code=trust_remote_code)
     if min_pixels is not None and max_pixels is not None:
         size = {"shortest_edge": int(min_pixels), "longest_edge": int(max_pixels)}
         processor.image_processor.size = size
@@ -86,11 +87,12 @@ def load_model(
     dtype: str | torch.dtype | None = "auto",
     attn_implementation: str | None = None,
     device_map: Any = None,
+    trust_remote_code: bool = False,
 ):
     """``AutoModelForImageTextToText.from_pretrained`` with a resolved dtype and attention kernel."""
     from transformers import AutoModelForImageTextToText
 
-    kwargs: dict[str, Any] = {"dtype": resolve_dtype(dtype)}
+    kwargs: dict[str, Any] = {"dtype": resolve_dtype(dtype), "trust_remote_code": trust_remote_code}
     attn = resolve_attn_implementation(attn_implementation)
     if attn is not None:
         kwargs["attn_implementation"] = attn
@@ -116,11 +118,17 @@ def random_init_model(config, dtype: torch.dtype = torch.bfloat16, device: str |
     return model
 
 
-def _base_of_adapter(adapter_dir: Path) -> str:
+def base_model_of_adapter(adapter_dir: str | Path) -> str:
+    """``base_model_name_or_path`` of a PEFT adapter directory (a ``ccot train`` output)."""
     import json
 
-    cfg = json.loads((adapter_dir / "adapter_config.json").read_text())
-    return str(cfg["base_model_name_or_path"])
+    cfg_path = Path(adapter_dir) / "adapter_config.json"
+    if not cfg_path.is_file():
+        raise FileNotFoundError(f"{cfg_path} not found: adapter= must be a PEFT adapter directory (ccot train's adapter/)")
+    base = json.loads(cfg_path.read_text()).get("base_model_name_or_path")
+    if not base:
+        raise ValueError(f"{cfg_path} names no base_model_name_or_path; pass the base model explicitly (model_path=BASE)")
+    return str(base)
 
 
 def load_for_inference(
@@ -130,6 +138,7 @@ def load_for_inference(
     device: str | torch.device | None = None,
     attn_implementation: str | None = "auto",
     merge: bool = True,
+    trust_remote_code: bool = False,
 ):
     """A model ready for ``generate`` and its processor.
 
@@ -143,6 +152,7 @@ def load_for_inference(
         attn_implementation: ``"auto"`` (flash-attention 2 when installed on a GPU, else sdpa),
             ``"sdpa"``, ``"eager"``, ``"flash_attention_2"``.
         merge: merge the LoRA weights into the base (faster generation).
+        trust_remote_code: passed to ``from_pretrained`` (families whose code is not in transformers).
 
     Returns:
         tuple: ``(model, processor)``; the model is in eval mode on ``device``. Build batches with
@@ -153,8 +163,9 @@ def load_for_inference(
     if model_path_or_id is None:
         if adapter is None:
             raise ValueError("give model_path_or_id, adapter_dir, or both")
-        model_path_or_id = _base_of_adapter(adapter)
-    model = load_model(model_path_or_id, dtype=resolve_dtype(dtype, device), attn_implementation=attn_implementation)
+        model_path_or_id = base_model_of_adapter(adapter)
+    model = load_model(model_path_or_id, dtype=resolve_dtype(dtype, device), attn_implementation=attn_implementation,
+                       trust_remote_code=trust_remote_code)
     proc_src = model_path_or_id
     if adapter is not None:
         from peft import PeftModel
@@ -162,11 +173,10 @@ def load_for_inference(
         model = PeftModel.from_pretrained(model, str(adapter))
         if merge:
             model = model.merge_and_unload()
-        has_processor = any((adapter / f).is_file() for f in ("processor_config.json", "preprocessor_config.json"))
+        has_processor = any((adapter / f).is_file() for f in ("processor_config.json", "preprocessor_config.json",
+                                                              "tokenizer_config.json"))
         if has_processor:
             proc_src = str(adapter)
-    from transformers import AutoProcessor
-
-    processor = AutoProcessor.from_pretrained(proc_src)
+    processor = load_processor(proc_src, trust_remote_code=trust_remote_code)
     model.to(device).eval()
     return model, processor
