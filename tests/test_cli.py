@@ -38,4 +38,4 @@ def test_unknown_subcommand_and_bad_override(capsys):
 
 
 def test_configs_dir_is_the_repository_one():
-    assert config_dir() == Path(__file__).resolve().parents[1] / "configs"
+    assert config_dir() == Path(__file__).resolve().parents[1] / "src" / "ccot" / "configs"

@@ -1,4 +1,4 @@
-"""Hydra configuration: where ``configs/`` lives, how a subcommand composes its config, and how
+"""Hydra configuration: where ``ccot/configs/`` lives, how a subcommand composes its config, and how
 a composed config is validated (pydantic) before any work starts.
 
 Config files read the shared facts of :mod:`ccot.constants` through the ``${ccot:NAME}``
@@ -11,6 +11,7 @@ import hashlib
 import json
 import os
 from collections.abc import Sequence
+from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -69,16 +70,17 @@ def validate_config(cfg: DictConfig | dict[str, Any], model: type[ModelT], where
 
 
 def config_dir() -> Path:
-    """The ``configs/`` directory: ``$CCOT_CONFIG_DIR`` or the repository's ``configs/``."""
+    """The ``configs/`` directory: ``$CCOT_CONFIG_DIR``, else the one inside the installed package
+    (``ccot/configs``, shipped in the wheel as package data)."""
     env = os.environ.get(_ENV_CONFIG_DIR)
     candidates = [Path(env)] if env else []
-    candidates.append(Path(__file__).resolve().parents[2] / "configs")
+    candidates.append(Path(str(resources.files("ccot") / "configs")))
     for cand in candidates:
         if cand.is_dir():
             return cand
     raise FileNotFoundError(
         f"ccot's configs/ folder not found (looked at {', '.join(map(str, candidates))}); "
-        f"set {_ENV_CONFIG_DIR} to the configs/ folder of a ccot checkout"
+        f"set {_ENV_CONFIG_DIR} to a configs/ folder (a ccot checkout has src/ccot/configs)"
     )
 
 

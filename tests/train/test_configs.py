@@ -70,7 +70,8 @@ def test_accelerate_configs_parse(path: Path):
     assert cfg["distributed_type"] in ("MULTI_GPU", "DEEPSPEED", "FSDP")
     assert cfg["num_processes"] >= 2 and cfg["mixed_precision"] == "bf16"
     if cfg["distributed_type"] == "DEEPSPEED":
-        ds_file = CONFIGS.parent / cfg["deepspeed_config"]["deepspeed_config_file"]  # relative to the repo root
+        repo_root = Path(__file__).resolve().parents[2]
+        ds_file = repo_root / cfg["deepspeed_config"]["deepspeed_config_file"]  # relative to the repo root
         ds = json.loads(ds_file.read_text())
         assert ds["zero_optimization"]["stage"] in (2, 3)
         assert ds["gradient_accumulation_steps"] == ds["train_micro_batch_size_per_gpu"] == "auto"

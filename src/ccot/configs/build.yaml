@@ -13,6 +13,6 @@ split:
   mode: random              # random (scene-level 80/20, stratified by accident/normal) | official (split files)
   val_fraction: 0.2
   seed: 0
-overwrite: false            # true: replace what an earlier ccot build wrote in out_dir (nothing else)
+overwrite: false            # true: replace what an earlier ccot build wrote in dataset (nothing else)
 batch_windows: 64           # windows labelled together in one vectorised pass (memory ~ 1 MB per window)
 progress: true

@@ -6,7 +6,7 @@
 #   ccot train experiment=ccot_full data.dataset=outputs/dataset out_dir=outputs/train/ccot_full
 #   ccot train experiment=wo_cf     data.dataset=outputs/dataset out_dir=outputs/train/wo_cf
 # Multi-GPU (4 GPUs as in the paper; see docs/training.md for DeepSpeed / FSDP / 8 GPUs):
-#   accelerate launch --config_file configs/accelerate/ddp_4gpu.yaml -m ccot.cli train \
+#   accelerate launch --config_file src/ccot/configs/accelerate/ddp_4gpu.yaml -m ccot.cli train \
 #     experiment=ccot_full data.dataset=outputs/dataset out_dir=outputs/train/ccot_full
 # Continue an interrupted run: add resume=true; replace a previous run: overwrite=true.
 defaults:

@@ -3,6 +3,6 @@ name: qwen2_5_vl_3b
 path: Qwen/Qwen2.5-VL-3B-Instruct
 build_if_missing: false
 attn_implementation: auto
-min_pixels: 3136
-max_pixels: 112896          # 448*252 -> 144 image tokens per 1600x900 image
+min_pixels: ${ccot:PAPER_MIN_PIXELS}   # 56*56, the processor's own minimum
+max_pixels: ${ccot:PAPER_MAX_PIXELS}   # 448*252 -> 144 image tokens per 1600x900 image
 max_length: 6144

@@ -6,6 +6,6 @@ build_if_missing: false
 attn_implementation: auto   # flash_attention_2 when flash-attn is installed on a GPU, else sdpa
 # Image budget (ccot's choice; the paper does not state one): a 1600x900 DeepAccident camera image
 # -> 448x252 px -> 16x9 = 144 image tokens, 1728 for the 12 images of a sample.
-min_pixels: 3136            # 56*56, the processor's default minimum
-max_pixels: 112896          # 448*252
+min_pixels: ${ccot:PAPER_MIN_PIXELS}   # 56*56, the processor's own minimum
+max_pixels: ${ccot:PAPER_MAX_PIXELS}   # 448*252 -> 144 image tokens per 1600x900 image
 max_length: 6144            # 1728 image tokens + ~2.1k text tokens (full variant, simulated records); headroom for busier scenes
