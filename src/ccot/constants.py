@@ -24,6 +24,11 @@ LEAF_ACCEL_MPS2 = {"acc": 2.0, "main": 0.0, "dec": -2.0}  # [m/s^2] the paper's 
 
 DEFAULT_EGO_SIZE_M = (3.99, 1.85, 1.62)  # [m] l, w, h when a scenario has no self row (DeepAccident's default)
 
+# Image budget of the Qwen2.5-VL paper setting: 448x252 px (a 1600x900 image keeps its aspect), 144 image
+# tokens per image; 56x56 is the processor's own minimum.
+PAPER_MIN_PIXELS = 56 * 56
+PAPER_MAX_PIXELS = 448 * 252
+
 # Image budget of the tiny test model: a 160x90 or 320x180 JPEG becomes 56x84 px, 6 image tokens.
 TINY_MIN_PIXELS = 56 * 56
 TINY_MAX_PIXELS = 2 * 56 * 56
@@ -36,6 +41,8 @@ __all__ = [
     "HORIZON_S",
     "LEAF_ACCEL_MPS2",
     "NUM_WAYPOINTS",
+    "PAPER_MAX_PIXELS",
+    "PAPER_MIN_PIXELS",
     "ROLLOUT_STEPS",
     "SHORT_TERM_S",
     "TINY_MAX_PIXELS",

@@ -46,7 +46,8 @@ def _owned(out: Path) -> tuple[set[str], str | None]:
 
 
 @contextlib.contextmanager
-def _lock(out: Path, stage: str) -> Iterator[None]:
+def stage_lock(out: Path, stage: str) -> Iterator[None]:
+    """Hold ``out``'s lock (``.<name>.lock`` beside it) or raise naming the process that holds it."""
     out.parent.mkdir(parents=True, exist_ok=True)
     lock_path = out.parent / f".{out.name}.lock"
     fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -103,7 +104,7 @@ def stage_output(out_dir: str | Path, *, overwrite: bool, stage: str,
     if not isinstance(overwrite, bool):
         raise TypeError(f"overwrite must be a bool, got {overwrite!r}")
     out = Path(out_dir).expanduser()
-    with _lock(out, stage):
+    with stage_lock(out, stage):
         replaceable = _check(out, overwrite, owns)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
         umask = os.umask(0)

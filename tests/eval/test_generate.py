@@ -46,7 +46,6 @@ def tiny_model_dir(tiny_model):
 
 
 def test_generation_smoke_on_tiny_model(tiny_model_dir, records, tmp_path, monkeypatch):
-    pytest.importorskip("ccot.model.processing", reason="ccot.model.processing.prompt_inputs not available")
     from PIL import Image
 
     from ccot.eval import generate as G

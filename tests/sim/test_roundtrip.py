@@ -7,9 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-deepaccident = pytest.importorskip("ccot.data.deepaccident")
-LoaderConfig, discover_scenarios, load_scenario = (
-    deepaccident.LoaderConfig, deepaccident.discover_scenarios, deepaccident.load_scenario)
+from ccot.data.deepaccident import LoaderConfig, discover_scenarios, load_scenario
 
 POS_TOL_M = 0.01
 YAW_TOL_RAD = 1e-3

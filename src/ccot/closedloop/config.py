@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator, 
 
 from ccot.config import ConfigError, to_container, validate_config
 from ccot.constants import DT_S, HISTORY_S, HORIZON_S
+from ccot.eval.protocol import ComfortBounds  # nuPlan's bounds, stated once
 
 RULE_POLICIES = ("constant_velocity", "constant_speed", "expert_tracked", "oracle")  # ccot baselines' planners
 POLICIES = ("expert", *RULE_POLICIES, "model", "custom")
@@ -83,18 +84,6 @@ class ControllerConfig(_Strict):
         if self.lookahead_max_m < self.lookahead_min_m:
             raise ValueError(f"controller.lookahead_max_m={self.lookahead_max_m} must be >= lookahead_min_m={self.lookahead_min_m}")
         return self
-
-
-class ComfortBounds(_Strict):
-    """nuPlan's comfort bounds (nuplan-devkit / NAVSIM ``pdm_comfort_metrics.py``)."""
-
-    min_lon_accel_mps2: float = -4.05
-    max_lon_accel_mps2: float = 2.40
-    max_abs_lat_accel_mps2: float = 4.89
-    max_abs_jerk_mps3: float = 8.37
-    max_abs_lon_jerk_mps3: float = 4.13
-    max_abs_yaw_rate_rps: float = 0.95
-    max_abs_yaw_accel_rps2: float = 1.93
 
 
 class MetricsConfig(_Strict):

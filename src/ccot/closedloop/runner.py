@@ -23,15 +23,11 @@ state; the ego tracks its plan at 10 Hz (docs/closed-loop.md). Scenarios run in 
 
 from __future__ import annotations
 
-import contextlib
-import errno
-import fcntl
 import json
 import logging
-import os
 import shutil
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -51,6 +47,7 @@ from ccot.closedloop.world import EpisodeTrace, World
 from ccot.config import config_hash
 from ccot.constants import DT_S, HORIZON_S, NUM_WAYPOINTS, WAYPOINT_TIMES_S
 from ccot.labels.labeller import LabellerConfig
+from ccot.outputs import OutputDirError, stage_lock
 
 log = logging.getLogger(__name__)
 OWN_ENTRIES = ("run.json", "episodes", "animations", "images", "per_scenario.jsonl", "summary.json", "closed_loop.md",
@@ -59,7 +56,7 @@ OWN_ENTRIES = ("run.json", "episodes", "animations", "images", "per_scenario.jso
 RUN_KEYS = ("overwrite", "progress", "out_dir")  # how and where it runs, not what it computes
 
 
-class ClosedLoopOutputError(FileExistsError):
+class ClosedLoopOutputError(OutputDirError):
     """An output folder the run may not write (the message says why and what to do)."""
 
 
@@ -158,23 +155,6 @@ def _write_json(path: Path, obj: Any, indent: int | None = 1) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(obj, indent=indent, ensure_ascii=False, allow_nan=False) + "\n", encoding="utf-8")
     tmp.replace(path)
-
-
-@contextlib.contextmanager
-def _locked(out: Path) -> Iterator[None]:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(out.parent / f".{out.name}.closed-loop.lock", os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as err:
-            if err.errno not in (errno.EAGAIN, errno.EACCES):
-                raise
-            raise ClosedLoopOutputError(f"{out} is being written by another ccot closed-loop run; wait for it or "
-                                        "choose another out_dir") from None
-        yield
-    finally:
-        os.close(fd)
 
 
 def prepare_out_dir(out: Path, run_card: dict[str, Any], overwrite: bool) -> bool:
@@ -301,7 +281,7 @@ def run_closed_loop(cfg: ClosedLoopConfig, *, resolved: dict[str, Any] | None = 
         raise ValueError(f"no scenario of {cfg.data_root} matches scenarios={cfg.scenarios.model_dump()}")
     out = Path(cfg.out_dir)
     base = {k: v for k, v in (resolved or cfg.model_dump()).items() if k not in RUN_KEYS}
-    with _locked(out):
+    with stage_lock(out, "closed-loop"):
         policy = policy or make_policy(cfg, out)
         card = protocol_card(cfg, base, labeller, policy, manifest, specs)
         resumed = prepare_out_dir(out, {"config_hash": card["config_hash"], "config": base, "protocol": card}, cfg.overwrite)

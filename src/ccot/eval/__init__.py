@@ -1,0 +1,1 @@
+"""Evaluation: generate, parse, score, aggregate; baselines, tables and viz read the same rows."""

@@ -1,4 +1,4 @@
-"""Simulator settings as a frozen dataclass, built from the Hydra node of ``configs/simulate.yaml``."""
+"""Simulator settings as a frozen dataclass, built from the Hydra node of ``ccot/configs/simulate.yaml``."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ RUNNER_KEYS = ("out_dir", "overwrite", "num_workers", "progress")  # read by cco
 class SimConfig:
     """Everything the simulator reads (units in the names: m, s, m/s, m/s^2, deg).
 
-    See ``configs/simulate.yaml`` for what each value is for.
+    See ``ccot/configs/simulate.yaml`` for what each value is for.
     """
 
     num_scenarios: int = 20  # scenario folders in total (accident + normal twins); pairs = ceil(N / 2)
@@ -102,7 +102,7 @@ class SimConfig:
 
     @classmethod
     def from_cfg(cls, cfg: Any) -> SimConfig:
-        """Build from the Hydra/OmegaConf node of ``configs/simulate.yaml`` (or a dict of it).
+        """Build from the Hydra/OmegaConf node of ``ccot/configs/simulate.yaml`` (or a dict of it).
 
         Raises:
             ccot.config.ConfigError: a wrong-typed, out-of-range or unknown key, naming it and what
@@ -186,7 +186,7 @@ class _Sensors(_Node):
 
 
 class SimulateSettings(_Node):
-    """The whole ``simulate`` node (``configs/simulate.yaml``), checked before anything is written."""
+    """The whole ``simulate`` node (``ccot/configs/simulate.yaml``), checked before anything is written."""
 
     out_dir: StrictStr | None = None
     overwrite: StrictBool = None  # type: ignore[assignment]

@@ -1,0 +1,1 @@
+"""Training: records -> examples (preflight), the LoRA recipe, the tiny base, merge."""
