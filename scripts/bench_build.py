@@ -5,8 +5,9 @@
 For each size: simulate that many scenarios (ego view only), then time on one core
 (a) labelling alone (``label_windows`` on already-loaded scenarios, in the build's batches) for the
 default labeller (``labeller=rollout``: contact along each leaf's rollout, IDM followers) and the
-paper-literal one (``labeller=cv_ttc``), best of three passes, and (b) the whole default build
-(loading, labelling, prompts, writing), and report peak memory.
+paper-literal one (``labeller=cv_ttc``), best of three passes, (b) the whole default build
+(loading, labelling, prompts, writing) on one process and with ``num_workers=2`` (the output is
+byte-identical), and report peak memory.
 """
 
 from __future__ import annotations
@@ -49,6 +50,10 @@ def bench(size: int, tmp: Path, seed: int) -> None:
     t0 = time.perf_counter()
     manifest = build_dataset(cfg, progress=False)
     t_build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    build_dataset(compose("build", [f"data_root={root}", f"dataset={tmp / f'par{size}'}", "progress=false",
+                                    "num_workers=2"]), progress=False)
+    t_build2 = time.perf_counter() - t0
     # Peak memory in a second build: tracemalloc slows allocation, so it stays out of the timing.
     tracemalloc.start()
     build_dataset(compose("build", [f"data_root={root}", f"dataset={tmp / f'mem{size}'}", "progress=false"]),
@@ -61,7 +66,8 @@ def bench(size: int, tmp: Path, seed: int) -> None:
     n, rollout = labelling_rate(scenarios, "rollout", batch)
     _, cv_ttc = labelling_rate(scenarios, "cv_ttc", batch)
     print(f"{size:>4} scenarios {n:>5} windows | labelling alone: rollout {rollout:6.0f} windows/s, cv_ttc {cv_ttc:6.0f} "
-          f"windows/s | whole build {t_build:6.2f} s = {windows / t_build:5.0f} windows/s | peak traced "
+          f"windows/s | whole build {t_build:6.2f} s = {windows / t_build:5.0f} windows/s, num_workers=2 "
+          f"{t_build2:6.2f} s = {windows / t_build2:5.0f} windows/s | peak traced "
           f"{peak / 2**20:6.1f} MiB")
 
 

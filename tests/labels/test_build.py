@@ -34,7 +34,8 @@ def _cfg(root, out, *extra):
 
 def test_build_writes_records_and_is_byte_identical(root, tmp_path):
     m1 = build_dataset(_cfg(root, tmp_path / "a"), progress=False)
-    build_dataset(_cfg(root, tmp_path / "b"), progress=False)
+    # Two worker processes and other batch boundaries: the same bytes, the broken scenario reported alike.
+    build_dataset(_cfg(root, tmp_path / "b", "num_workers=2", "batch_windows=3"), progress=False)
     for name in ("train.jsonl", "val.jsonl", "manifest.json"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
     counts = m1["counts"]

@@ -15,4 +15,5 @@ split:
   seed: 0
 overwrite: false            # true: replace what an earlier ccot build wrote in dataset (nothing else)
 batch_windows: 64           # windows labelled together in one vectorised pass (memory ~ 1 MB per window)
+num_workers: 1              # processes loading and labelling scenarios in parallel (output does not depend on it)
 progress: true

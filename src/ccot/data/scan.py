@@ -65,6 +65,20 @@ class ScanReport:
             self.nan_velocity_lines[key] = self.nan_velocity_lines.get(key, 0) + scenario.nan_velocity_lines
         self.notes += [(key, note) for note in scenario.notes]
 
+    def merge(self, other: ScanReport) -> None:
+        """Add what ``other`` (a scan of later scenarios of the same root) found, keeping its order."""
+        self.loaded += other.loaded
+        self.skipped += other.skipped
+        self.frames += other.frames
+        self.label_rows += other.label_rows
+        self.untracked_rows += other.untracked_rows
+        self.agents += [a for a in other.agents if a not in self.agents]
+        for mine, theirs in ((self.blank_label_lines, other.blank_label_lines),
+                             (self.nan_velocity_lines, other.nan_velocity_lines)):
+            for key, n in theirs.items():
+                mine[key] = mine.get(key, 0) + n
+        self.notes += other.notes
+
     def summary(self) -> str:
         by_type = Counter(r.scenario_type for r in self.loaded)
         lines = [

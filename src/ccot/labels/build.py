@@ -11,6 +11,8 @@ from __future__ import annotations
 import json
 import time
 from collections import Counter, defaultdict
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -22,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool
 from ccot import __version__
 from ccot.config import ConfigError, apply_deprecated_aliases, config_hash, to_container, validate_config
 from ccot.data.scan import ScanReport, iter_scenarios
-from ccot.data.source import make_source
+from ccot.data.source import DataSource, make_source
 from ccot.data.types import Scenario, ScenarioRef
 from ccot.jsonl import dumps_line
 from ccot.labels.inputs import WindowInput
@@ -257,9 +259,82 @@ class BuildConfig(BaseModel):
     overwrite: StrictBool = False
     progress: StrictBool = True
     batch_windows: int = Field(64, gt=0)  # windows labelled together (one vectorised pass per batch)
+    num_workers: int = Field(1, ge=1)  # processes loading and labelling scenarios (output does not depend on it)
     source: dict[str, Any]
     loader: dict[str, Any]
     labeller: dict[str, Any]
+
+
+@dataclass
+class ChunkResult:
+    """What one worker gives back for a run of scenarios: their records and what loading them found."""
+
+    records: list[dict[str, Any]]
+    scan: ScanReport
+    skipped_windows: Counter
+    timing: Counter
+
+
+# Scenarios one worker takes at a time: small enough to balance the load, large enough that the
+# records' transfer back is a small part of the work.
+_CHUNK_SCENARIOS = 4
+
+
+def build_chunk(source: DataSource, refs: list[ScenarioRef], splits: dict[str, str], labeller: LabellerConfig,
+                batch_windows: int, root: Path) -> ChunkResult:
+    """Load ``refs`` through ``source`` and label every window, ``batch_windows`` at a time.
+
+    Pure in what it returns (no files written); a scenario that fails to load is recorded in the
+    chunk's scan report, as :func:`ccot.data.scan.iter_scenarios` does.
+    """
+    scan, skipped, timing = ScanReport(root), Counter(), Counter()
+    records: list[dict[str, Any]] = []
+    pending: list[tuple[Scenario, int, str]] = []
+
+    def flush() -> None:
+        t0 = time.perf_counter()
+        records.extend(make_records(pending, labeller))
+        timing["label_s"] += time.perf_counter() - t0
+        timing["windows"] += len(pending)
+        pending.clear()
+
+    t_load = time.perf_counter()
+    for scenario in iter_scenarios(refs, source, scan, progress=False):
+        timing["load_s"] += time.perf_counter() - t_load
+        indices, skipped_here = analysis_frames(scenario, labeller.window)
+        skipped.update(skipped_here)
+        pending += [(scenario, i, splits[scenario.name]) for i in indices]
+        if len(pending) >= batch_windows:
+            flush()
+        t_load = time.perf_counter()
+    if pending:
+        flush()
+    return ChunkResult(records, scan, skipped, timing)
+
+
+def _chunk_results(sources: list[DataSource], refs: list[ScenarioRef], splits: dict[str, str],
+                   labeller: LabellerConfig, bc: BuildConfig, root: Path, show: bool) -> Iterator[ChunkResult]:
+    """Every chunk's result, in scenario order (whatever ``num_workers`` is), with a progress bar."""
+    from tqdm.auto import tqdm
+
+    jobs = [(src, refs[k: k + _CHUNK_SCENARIOS]) for src in sources for k in range(0, len(refs), _CHUNK_SCENARIOS)]
+    bar = tqdm(total=len(refs) * len(sources), desc="build", unit="scenario", disable=not show)
+    try:
+        if bc.num_workers == 1:
+            results: Iterator[ChunkResult] = (build_chunk(src, chunk, splits, labeller, bc.batch_windows, root)
+                                              for src, chunk in jobs)
+            for res in results:
+                bar.update(res.scan.total)
+                yield res
+            return
+        with ProcessPoolExecutor(max_workers=bc.num_workers) as pool:
+            futures = [pool.submit(build_chunk, src, chunk, splits, labeller, bc.batch_windows, root) for src, chunk in jobs]
+            for fut in futures:  # in submission order: the output never depends on which worker finished first
+                res = fut.result()
+                bar.update(res.scan.total)
+                yield res
+    finally:
+        bar.close()
 
 
 def build_dataset(cfg: DictConfig, progress: bool | None = None) -> dict[str, Any]:
@@ -278,36 +353,23 @@ def build_dataset(cfg: DictConfig, progress: bool | None = None) -> dict[str, An
     labeller = LabellerConfig.from_cfg(cfg.labeller)
     source = make_source(cfg.source)
     sources = [source.for_agent(agent) for agent in bc.agents]
+    t_start = time.perf_counter()
     with stage_output(bc.dataset, overwrite=bc.overwrite, stage="build") as tmp:
         refs = sources[0].discover(data_root)
         splits = assign_splits(refs, bc.split)
         scan = ScanReport(data_root)
+        for src in sources:  # refuses a fixed rig before any worker starts
+            iter_scenarios([], src, scan)
         counts = BuildCounts()
         records: dict[str, list[dict[str, Any]]] = defaultdict(list)
         timing: Counter = Counter()
-        pending: list[tuple[Scenario, int, str]] = []
-
-        def flush() -> None:
-            t0 = time.perf_counter()
-            for record in make_records(pending, labeller):
+        for res in _chunk_results(sources, refs, splits, labeller, bc, data_root, show):
+            scan.merge(res.scan)
+            counts.skipped_windows.update(res.skipped_windows)
+            timing.update(res.timing)
+            for record in res.records:
                 records[record["split"]].append(record)
                 counts.add(record["split"], record)
-            timing["label_s"] += time.perf_counter() - t0
-            timing["windows"] += len(pending)
-            pending.clear()
-
-        for agent_source in sources:
-            t_load = time.perf_counter()
-            for scenario in iter_scenarios(refs, agent_source, scan, progress=show, desc=f"build {agent_source.agent}"):
-                timing["load_s"] += time.perf_counter() - t_load
-                indices, skipped = analysis_frames(scenario, labeller.window)
-                counts.skipped_windows.update(skipped)
-                pending += [(scenario, i, splits[scenario.name]) for i in indices]
-                if len(pending) >= bc.batch_windows:
-                    flush()
-                t_load = time.perf_counter()
-        if pending:
-            flush()
         split_names = ["train", "val"] + (["test"] if "test" in records else [])
         t0 = time.perf_counter()
         for split in split_names:
@@ -317,7 +379,7 @@ def build_dataset(cfg: DictConfig, progress: bool | None = None) -> dict[str, An
                     fh.write(dumps_line(row))
         timing["write_s"] += time.perf_counter() - t0
         resolved = to_container(cfg)
-        for key in ("overwrite", "progress", "dataset", "out_dir", "batch_windows"):  # where and how it ran, not what it built
+        for key in ("overwrite", "progress", "dataset", "out_dir", "batch_windows", "num_workers"):  # where and how it ran, not what it built
             resolved.pop(key, None)
         manifest = {
             "ccot_version": __version__,
@@ -328,6 +390,7 @@ def build_dataset(cfg: DictConfig, progress: bool | None = None) -> dict[str, An
             "scan": scan.to_dict(),
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
+    timing["wall_s"] = time.perf_counter() - t_start
     manifest["_timing"] = dict(timing)  # not written: timings would break byte-identical output
     return manifest
 
@@ -344,7 +407,11 @@ def run(cfg: DictConfig) -> int:
     out = Path(cfg.dataset if cfg.get("dataset") not in (None, "???") else cfg.out_dir)
     print(counts_table(manifest["counts"], manifest["scan"]))
     wps = timing["windows"] / max(timing["label_s"], 1e-9)
-    print(f"labelling {timing['windows']} windows took {timing['label_s']:.2f} s ({wps:.0f} windows/s, records "
-          f"included); loading {timing['load_s']:.2f} s; writing {timing['write_s']:.2f} s")
+    workers = int(cfg.get("num_workers", 1))
+    summed = " summed over workers" if workers > 1 else ""
+    print(f"labelling {timing['windows']} windows took {timing['label_s']:.2f} s{summed} ({wps:.0f} windows/s per "
+          f"process, records included); loading {timing['load_s']:.2f} s{summed}; writing {timing['write_s']:.2f} s; "
+          f"whole build {timing['wall_s']:.2f} s on {workers} process(es) = "
+          f"{timing['windows'] / max(timing['wall_s'], 1e-9):.0f} windows/s")
     print(f"wrote {out.resolve()}/{{{','.join(manifest['files'])}}}.jsonl and manifest.json")
     return 0
