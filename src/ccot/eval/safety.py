@@ -164,9 +164,22 @@ def prepare_safety(record: Mapping[str, Any], cfg: SafetyConfig) -> SafetyRecord
     """The contact-test inputs of a record (built by ``labeller=rollout``,
     :func:`ccot.labels.rollout.record_plan_actors`) and the scores' references.
 
+    One lean pass over the record's actors (:func:`_prepare_safety_fast`, the scorer's hot path);
+    a record it cannot read goes through the reference path, :func:`prepare_safety_reference`,
+    which gives the same result or raises its error.
+
     Raises:
         KeyError: the record lacks the rollout blocks (an older ccot or ``labeller=cv_ttc``).
     """
+    try:
+        return _prepare_safety_fast(record, cfg)
+    except Exception:  # noqa: BLE001 - the reference path raises the error the caller reports
+        return prepare_safety_reference(record, cfg)
+
+
+def prepare_safety_reference(record: Mapping[str, Any], cfg: SafetyConfig) -> SafetyRecord:
+    """:func:`prepare_safety` through the labeller's own :func:`ccot.labels.rollout.record_plan_actors`
+    (the reference the fast path is tested against)."""
     labels = record["labels"]
     base = record_plan_actors(labels)
     counted = [a for a in labels["actors_future"] if a.get("counted", True)]
@@ -174,14 +187,66 @@ def prepare_safety(record: Mapping[str, Any], cfg: SafetyConfig) -> SafetyRecord
     agent = np.array([a.get("category") in AGENT_CLASSES for a in counted], dtype=bool) & ~static
     expert = np.concatenate([np.zeros((1, 2)), nested_floats(labels["expert_rollout"], (K, 3))[:, :2]])
     leaf = next(lf for lf in labels["leaves"] if (lf["short"], lf["long"]) == tuple(cfg.reference_leaf))
-    ref_step, ref_speed = -1, float("nan")
-    if not leaf["safe"] and leaf.get("min_ttc_s") is not None:
-        ref_step = int(round(float(leaf["min_ttc_s"]) / DT_S)) - 1
-        roll = np.concatenate([np.zeros((1, 3)), np.asarray(leaf["rollout"], dtype=np.float64)])
-        ref_speed = float(np.hypot(*(roll[ref_step + 1, :2] - roll[ref_step, :2])) / DT_S)
+    ref_step, ref_speed = _reference_impact(leaf)
     return SafetyRecord(
         ego_size=base.ego_size, margin_m=base.margin_m, reactive=base.reactive, actors=base.actors,
         actor_speed=base.actor_speed, sizes=base.sizes, follower=base.follower,
+        v0=float(labels["ego_speed_mps"] or 0.0), static=static, agent=agent,
+        ids=np.array([int(a["id"]) for a in counted], dtype=np.int64), expert_path=expert,
+        accident=bool(record.get("collision_scene")), ref_contact_step=ref_step, ref_impact_speed=ref_speed)
+
+
+def _reference_impact(leaf: Mapping[str, Any]) -> tuple[int, float]:
+    """The reference leaf's first contact step (-1 none) and its ego speed there [m/s] (NaN none)."""
+    if leaf["safe"] or leaf.get("min_ttc_s") is None:
+        return -1, float("nan")
+    ref_step = int(round(float(leaf["min_ttc_s"]) / DT_S)) - 1
+    roll = np.concatenate([np.zeros((1, 3)), np.asarray(leaf["rollout"], dtype=np.float64)])
+    return ref_step, float(np.hypot(*(roll[ref_step + 1, :2] - roll[ref_step, :2])) / DT_S)
+
+
+_NAN4 = [math.nan] * 4
+
+
+def _prepare_safety_fast(record: Mapping[str, Any], cfg: SafetyConfig) -> SafetyRecord:
+    """:func:`prepare_safety_reference` in one pass over the counted actors (same arrays, bit for bit;
+    tests/eval/test_safety.py compares the two). Raises on anything unusual: the caller then takes
+    the reference path."""
+    labels = record["labels"]
+    safety = labels["safety"]
+    if safety["mode"] != "rollout":
+        raise KeyError("not labeller=rollout")
+    counted = [a for a in labels["actors_future"] if a.get("counted", True)]
+    n = len(counted)
+    actors = np.empty((n, K + 1, 3))
+    speed = np.full((n, K + 1), np.nan)
+    follower = np.zeros(n, dtype=bool)
+    static = np.zeros(n, dtype=bool)
+    agent = np.zeros(n, dtype=bool)
+    if n:
+        actors[:, 1:] = nested_floats([a["rollout"] for a in counted], (n, K, 3))
+        state = np.array([a.get("state_t") or _NAN4 for a in counted], dtype=np.float64).reshape(n, 4)
+        actors[:, 0] = state[:, :3]
+        speed[:, 0] = state[:, 3]
+        for j, a in enumerate(counted):
+            if a.get("follower"):
+                speed[j] = a["speeds"]
+                follower[j] = True
+            if a.get("is_static"):
+                static[j] = True
+            elif a.get("category") in AGENT_CLASSES:
+                agent[j] = True
+        sizes = np.array([a["size_m"][:2] for a in counted], dtype=np.float64).reshape(n, 2)
+    else:
+        sizes = np.zeros((0, 2))
+    expert = np.zeros((K + 1, 2))
+    expert[1:] = nested_floats(labels["expert_rollout"], (K, 3))[:, :2]
+    ref = tuple(cfg.reference_leaf)
+    leaf = next(lf for lf in labels["leaves"] if (lf["short"], lf["long"]) == ref)
+    ref_step, ref_speed = _reference_impact(leaf)
+    return SafetyRecord(
+        ego_size=np.asarray(labels["ego_size_m"][:2], dtype=np.float64), margin_m=float(safety["margin_m"]),
+        reactive=safety.get("reactive") == "idm", actors=actors, actor_speed=speed, sizes=sizes, follower=follower,
         v0=float(labels["ego_speed_mps"] or 0.0), static=static, agent=agent,
         ids=np.array([int(a["id"]) for a in counted], dtype=np.int64), expert_path=expert,
         accident=bool(record.get("collision_scene")), ref_contact_step=ref_step, ref_impact_speed=ref_speed)
@@ -299,15 +364,29 @@ def _ttc(c: PlanContacts, p: PDMConfig) -> FloatArray:
 
 def _progress(records: Sequence[SafetyRecord], c: PlanContacts) -> tuple[FloatArray, FloatArray]:
     """(S,) progress [m] of the plan's end point along the recorded path, and (S,) the expert's."""
+    paths, flat = _expert_paths(records)
+    pts = np.stack([c.ego[:, -1, :2], paths[:, -1]], axis=1)  # (S, 2, 2)
+    s, _, _ = project_onto_paths(pts, paths)
+    s = np.nan_to_num(s, nan=0.0)
+    return np.maximum(s[:, 0], 0.0), np.where(flat, 0.0, np.maximum(s[:, 1], 0.0))
+
+
+def _expert_paths(records: Sequence[SafetyRecord]) -> tuple[FloatArray, BoolArray]:
+    """(S, K+1, 2) the recorded paths (a straight 1 m along +x where the expert never moves) and (S,) which never move."""
     paths = np.stack([r.expert_path for r in records])  # (S, K+1, 2)
     length = np.hypot(*np.moveaxis(np.diff(paths, axis=1), -1, 0)).sum(axis=1)
     flat = length < 1e-3  # the expert never moves: progress straight ahead
     if flat.any():
         paths[flat] = np.linspace([0.0, 0.0], [1.0, 0.0], K + 1)[None]
-    pts = np.stack([c.ego[:, -1, :2], paths[:, -1]], axis=1)  # (S, 2, 2)
-    s, _, _ = project_onto_paths(pts, paths)
+    return paths, flat
+
+
+def _expert_progress(records: Sequence[SafetyRecord]) -> FloatArray:
+    """(S,) the expert's progress [m] along its own recorded path (what :func:`_progress` returns second)."""
+    paths, flat = _expert_paths(records)
+    s, _, _ = project_onto_paths(paths[:, -1:], paths)
     s = np.nan_to_num(s, nan=0.0)
-    return np.maximum(s[:, 0], 0.0), np.where(flat, 0.0, np.maximum(s[:, 1], 0.0))
+    return np.where(flat, 0.0, np.maximum(s[:, 0], 0.0))
 
 
 @cache
@@ -377,13 +456,46 @@ def safety_scores(records: Sequence[SafetyRecord], waypoints: FloatArray, parsed
         (first contact time, NaN none), ``plan_contact_actor_id``, ``impact_speed_mps``,
         ``ref_impact_speed_mps``, ``plan_progress_m``, ``expert_progress_m``.
     """
+    parsed = np.asarray(parsed, dtype=bool)
+    readable = np.flatnonzero(parsed)
+    # Only readable plans are judged: an unreadable one gets fixed scores (see _scores_chunk) and the
+    # record's own references, whatever the contact test would say.
     out: dict[str, list[FloatArray]] = {}
-    for start in range(0, len(records), CHUNK):
-        part = _scores_chunk(records[start:start + CHUNK], waypoints[start:start + CHUNK], parsed[start:start + CHUNK],
-                             cfg, idm, rule)
+    for start in range(0, readable.size, CHUNK):
+        sel = readable[start:start + CHUNK].tolist()
+        part = _scores_chunk([records[i] for i in sel], waypoints[sel], parsed[sel], cfg, idm, rule)
         for key, v in part.items():
             out.setdefault(key, []).append(v)
-    return {k: np.concatenate(v) for k, v in out.items()}
+    s_count = len(records)
+    res = {key: np.full(s_count, np.nan) for key in (*SCORE_KEYS, *_EXTRA_KEYS)}
+    for key, parts in out.items():
+        res[key][readable] = np.concatenate(parts)
+    bad = np.flatnonzero(~parsed)
+    if bad.size:
+        unread = _unreadable_scores([records[i] for i in bad.tolist()])
+        for key, v in unread.items():
+            res[key][bad] = v
+    return res
+
+
+_EXTRA_KEYS = ("plan_contact_s", "plan_contact_actor_id", "impact_speed_mps", "ref_impact_speed_mps",
+               "plan_progress_m", "expert_progress_m")
+
+
+def _unreadable_scores(records: Sequence[SafetyRecord]) -> dict[str, FloatArray]:
+    """The scores of unreadable trajectories (no plan): contact, mitigation 0 where defined, PDM 0,
+    no contact time / actor / impact speed / progress; the record's references as for any plan."""
+    s_count = len(records)
+    v_ref = np.array([r.ref_impact_speed for r in records])
+    defined = np.array([r.accident for r in records], dtype=bool) & np.isfinite(v_ref) & (v_ref > 0)
+    nan = np.full(s_count, np.nan)
+    zero = np.zeros(s_count)
+    return {
+        "plan_contact": np.ones(s_count), "mitigation": np.where(defined, 0.0, np.nan),
+        "pdm_nc": zero, "pdm_ttc": zero, "pdm_ep": zero, "pdm_comfort": zero, "pdm_score_no_dac": zero,
+        "plan_contact_s": nan, "plan_contact_actor_id": nan, "impact_speed_mps": nan,
+        "ref_impact_speed_mps": v_ref, "plan_progress_m": nan, "expert_progress_m": _expert_progress(records),
+    }
 
 
 def _scores_chunk(records: Sequence[SafetyRecord], waypoints: FloatArray, parsed: BoolArray, cfg: SafetyConfig,
