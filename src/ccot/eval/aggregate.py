@@ -75,7 +75,11 @@ def metric_columns(rows: Sequence[dict[str, Any]], cfg: MetricsConfig,
             mean(f"language_acc/{stage}", [a for a, _ in c], [t for _, t in c])
     for name in expected:
         if name != TRAJECTORY:
-            mean(f"field_acc/{name}", [r["fields"][name]["correct"] for r in rows])
+            key = f"field_acc/{name}"
+            if key in arrays:  # the scorer's (S,) 0/1 column
+                cols[key] = (np.asarray(arrays[key], dtype=np.float64), one)
+            else:
+                mean(key, [r["fields"][name]["correct"] for r in rows])
     truth_u = _arr([r["risk_truth"] == "Unsafe" for r in rows])
     cols["n_unsafe_truth"] = (truth_u, one)  # a count: sum(num)
     if "risk.level" in expected:
@@ -173,9 +177,28 @@ def _bootstrap(num_g: np.ndarray, den_g: np.ndarray, samples: int, level: float,
     alpha = (1.0 - level) / 2
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a key with no sample in every resample: NaN interval
-        lo = np.nanquantile(ratio, alpha, axis=0) if samples else np.full(num_g.shape[1], np.nan)
-        hi = np.nanquantile(ratio, 1 - alpha, axis=0) if samples else np.full(num_g.shape[1], np.nan)
+        lo, hi = (_column_quantiles(ratio, (alpha, 1 - alpha)) if samples
+                  else (np.full(num_g.shape[1], np.nan), np.full(num_g.shape[1], np.nan)))
     return lo, hi
+
+
+def _column_quantiles(values: np.ndarray, qs: tuple[float, ...]) -> tuple[np.ndarray, ...]:
+    """``np.nanquantile(values, q, axis=0)`` for each q, with the columns free of NaN taken in one
+    vectorised ``np.quantile`` (the same numbers: nanquantile drops the NaN of a column and applies
+    quantile to the rest) and only the columns with NaN column by column."""
+    has_nan = np.isnan(values).any(axis=0)
+    clean = np.flatnonzero(~has_nan)
+    dirty = np.flatnonzero(has_nan)
+    out = []
+    both = np.quantile(values[:, clean], qs, axis=0) if clean.size else None
+    for k, q in enumerate(qs):
+        col = np.empty(values.shape[1])
+        if clean.size:
+            col[clean] = both[k]
+        if dirty.size:
+            col[dirty] = np.nanquantile(values[:, dirty], q, axis=0)
+        out.append(col)
+    return tuple(out)
 
 
 def headline(key: str) -> bool:

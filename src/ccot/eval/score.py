@@ -21,6 +21,7 @@ import gc
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
+from itertools import chain
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +44,7 @@ from ccot.eval.parse import (
     parse_object,
 )
 from ccot.eval.protocol import MetricsConfig, metric_config_hash, protocol_card, resolve_metrics
-from ccot.eval.safety import SCORE_KEYS, SafetyRecord, prepare_safety, safety_scores
+from ccot.eval.safety import SCORE_KEYS, SafetyRecord, prepare_safety, prepare_safety_reference, safety_scores
 from ccot.idm import IDMParams
 from ccot.labels.rollout import FollowerRule, nested_floats
 
@@ -109,6 +110,87 @@ class PreparedRecord:
 def prepare_record(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRecord:
     """Truth, trajectories and actor boxes of one record.
 
+    One lean pass over the record's actors; a record it cannot read goes through
+    :func:`prepare_record_reference`, which gives the same result or raises its error (the same
+    numbers bit for bit: tests/eval/test_score.py compares the two).
+
+    Raises:
+        KeyError, TypeError, ValueError: the record is malformed (the caller turns it into a
+            ``score_error`` row).
+    """
+    try:
+        return _prepare_record_fast(record, cfg)
+    except Exception:  # noqa: BLE001 - the reference path raises the error the caller reports
+        return prepare_record_reference(record, cfg)
+
+
+_TIMES_CACHE: dict[tuple[float, ...], np.ndarray] = {}
+
+
+def _waypoint_times(values: Any) -> np.ndarray:
+    """``labels.waypoint_times_s`` as a (6,) array, shared between records with the same times (read only)."""
+    key = tuple(values)
+    if not all(type(v) is float and v > 0 for v in key):  # no -0.0 / int / bool aliasing in the cache key
+        return np.asarray(values, dtype=np.float64)
+    arr = _TIMES_CACHE.get(key)
+    if arr is None:
+        arr = np.asarray(values, dtype=np.float64)
+        arr.flags.writeable = False
+        if len(_TIMES_CACHE) < 64:
+            _TIMES_CACHE[key] = arr
+    return arr
+
+
+def _prepare_record_fast(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRecord:
+    labels = record["labels"]
+    truth = truth_fields(record)
+    tt = truth.fields.get(TRAJECTORY)
+    ef = labels.get("expert_future")
+    times = _waypoint_times(labels.get("waypoint_times_s") or WAYPOINT_TIMES_S)
+    if times.shape != (NUM_WAYPOINTS,):
+        raise ValueError("waypoint times")
+    c = cfg.collision
+    if c.ego_size_m is not None:
+        ego_lw = np.asarray(c.ego_size_m, dtype=np.float64)
+    else:
+        ego_lw = np.asarray((labels.get("ego_size_m") or c.default_ego_size_m)[:2], dtype=np.float64)
+    actors = labels.get("actors_future") or []
+    classes = c.vehicle_classes if c.classes == "vehicles" else None
+    if c.include_static:
+        counted = actors if classes is None else [a for a in actors if a.get("category") in classes]
+    else:
+        counted = [a for a in actors if (classes is None or a.get("category") in classes) and not a.get("is_static")]
+    n = len(counted)
+    boxes = np.empty((n, NUM_WAYPOINTS, 5))
+    if n:
+        boxes[..., :3] = nested_floats([a["poses"] for a in counted], (n, NUM_WAYPOINTS, 3))
+        boxes[..., 3:] = np.array([a["size_m"][:2] for a in counted], dtype=np.float64)[:, None, :]
+    n_ex = sum(map(bool, chain.from_iterable(a.get("extrapolated") or () for a in counted)))
+    meta = {
+        "id": record["id"], "scenario": record.get("scenario"), "scenario_type": record.get("scenario_type"),
+        "frame": record.get("frame"), "collision_scene": bool(record.get("collision_scene")),
+        "subset": "negative" if record.get("collision_scene") else "positive",
+        "target_source": labels.get("target_source"), "time_to_impact_s": labels.get("time_to_impact_s"),
+    }
+    safety, safety_error = None, None
+    if cfg.safety.enabled:
+        try:
+            safety = prepare_safety(record, cfg.safety)
+        except (KeyError, TypeError, ValueError, StopIteration) as exc:
+            safety_error = f"{type(exc).__name__}: {exc}"
+    return PreparedRecord(
+        meta=meta, truth=truth,
+        truth_traj=None if tt is None else np.array(tt, dtype=np.float64),
+        expert_traj=None if ef is None else np.asarray(ef, dtype=np.float64).reshape(NUM_WAYPOINTS, 2),
+        times=times, ego_lw=ego_lw, actor_boxes=boxes, actor_ids=[a.get("id") for a in counted], n_extrapolated=n_ex,
+        full_future=int(labels.get("future_steps_extrapolated") or 0) == 0, safety=safety, safety_error=safety_error,
+        truth_list=None if tt is None else [list(q) for q in tt])
+
+
+def prepare_record_reference(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRecord:
+    """:func:`prepare_record` written plainly, one step per field (the reference the fast path is
+    tested against).
+
     Raises:
         KeyError, TypeError, ValueError: the record is malformed (the caller turns it into a
             ``score_error`` row).
@@ -145,7 +227,7 @@ def prepare_record(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRec
     safety, safety_error = None, None
     if cfg.safety.enabled:
         try:
-            safety = prepare_safety(record, cfg.safety)
+            safety = prepare_safety_reference(record, cfg.safety)
         except (KeyError, TypeError, ValueError, StopIteration) as exc:
             safety_error = f"{type(exc).__name__}: {exc}"
     del target
@@ -195,8 +277,10 @@ def _variant_plan(variant: str) -> dict[str, Any]:
     }
 
 
-def _text_row(prep: PreparedRecord, text: str | None, cfg: MetricsConfig, synonyms) -> tuple[dict[str, Any], ParsedOutput]:
-    """The row's fields that come from the text (parse, field verdicts, risk, meta-action, tree)."""
+def _text_row(prep: PreparedRecord, text: str | None, cfg: MetricsConfig,
+              synonyms) -> tuple[dict[str, Any], ParsedOutput, list[bool]]:
+    """The row's fields that come from the text (parse, field verdicts, risk, meta-action, tree), and
+    the verdict of each scored field in the variant's order (for the summary's columns)."""
     variant = cfg.variant
     plan = _variant_plan(variant)
     pred = parse_generation(text, variant, cfg.max_abs_coordinate_m) if text is not None else ParsedOutput(
@@ -250,7 +334,7 @@ def _text_row(prep: PreparedRecord, text: str | None, cfg: MetricsConfig, synony
     row["trajectory_implausible"] = pred.trajectory_implausible
     row["trajectory_pred"] = [list(q) for q in traj] if traj is not None else None
     row["trajectory_truth"] = prep.truth_list
-    return row, pred
+    return row, pred, [correct[n] for n in plan["names"]]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -427,14 +511,14 @@ def _score(records, generations, cfg, prepared, dataset, split, seeds, agents):
     rule = FollowerRule(**dict((agents or {}).get("follower") or {}))
     synonyms = _synonym_tables(mcfg)
     rows: list[dict[str, Any]] = []
-    good_rows, good_preps, good_preds = [], [], []
+    good_rows, good_preps, good_preds, good_verdicts = [], [], [], []
     errors = []
     for rec, prep in zip(records, preps, strict=True):
         rid = rec.get("id") if isinstance(rec, Mapping) else None
         try:
             if isinstance(prep, str):
                 raise ValueError(prep)
-            row, pred = _text_row(prep, gens.get(prep.meta["id"]), mcfg, synonyms)
+            row, pred, verdicts = _text_row(prep, gens.get(prep.meta["id"]), mcfg, synonyms)
         except Exception as exc:  # noqa: BLE001 - scored in isolation: the failure is a counted row
             msg = f"{type(exc).__name__}: {exc}"[:500] if not isinstance(prep, str) else prep
             rows.append({"id": rid, "score_error": msg, "subset": None})
@@ -445,7 +529,12 @@ def _score(records, generations, cfg, prepared, dataset, split, seeds, agents):
         good_preps.append(prep)
         traj = pred.fields.get(TRAJECTORY)
         good_preds.append(None if traj is None else np.asarray(traj, dtype=np.float64))
+        good_verdicts.append(verdicts)
     arrays = _numeric(good_rows, good_preps, good_preds, mcfg, idm_cfg, rule)
+    names = _variant_plan(mcfg.variant)["names"]
+    if good_verdicts and names:
+        verdict_cols = np.array(good_verdicts, dtype=np.float64)  # (S, fields) 0/1
+        arrays.update({f"field_acc/{n}": verdict_cols[:, j] for j, n in enumerate(names)})
     ids = {r.get("id") for r in rows}
     n_extra = len(set(gens) - ids)
     subsets, groups, scene_stats = summarize(good_rows, mcfg, arrays)
