@@ -340,6 +340,11 @@ def follow_paths(paths_xy: FloatArray, paths_yaw: FloatArray, distance: FloatArr
     return xy.reshape(*d.shape, 2), out_yaw.reshape(d.shape)
 
 
+# Paths per block of the nearest-vertex search: a (32, 31, 31) float block stays in cache (2x faster
+# than one (P, Q, M) pass for the labeller's ~600 plan-follower pairs per batch).
+_NEAREST_CHUNK = 32
+
+
 def project_onto_paths(points_xy: FloatArray, paths_xy: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Batched :func:`project_onto_path`: (P, Q, 2) points onto P polylines of M points each.
 
@@ -356,39 +361,58 @@ def project_onto_paths(points_xy: FloatArray, paths_xy: FloatArray) -> tuple[Flo
     pts = np.asarray(points_xy, dtype=np.float64)
     p_count, m = paths.shape[:2]
     s_count = m - 1
-    ab = paths[:, 1:] - paths[:, :-1]  # (P, S, 2)
-    length = np.hypot(ab[..., 0], ab[..., 1])
+    # x and y apart, contiguous: the (P, Q, M) distance pass and the gathers below run on plain rows.
+    ax, ay = np.ascontiguousarray(paths[..., 0]), np.ascontiguousarray(paths[..., 1])
+    px, py = np.ascontiguousarray(pts[..., 0]), np.ascontiguousarray(pts[..., 1])
+    abx, aby = ax[:, 1:] - ax[:, :-1], ay[:, 1:] - ay[:, :-1]  # (P, S)
+    length = np.hypot(abx, aby)
     ok = length > 1e-6
-    u = ab / np.where(ok, length, 1.0)[..., None]
-    start = np.cumsum(np.where(ok, length, 0.0), axis=1) - np.where(ok, length, 0.0)  # arc length at each segment start
+    real_len = np.where(ok, length, 0.0)
+    unit_div = np.where(ok, length, 1.0)
+    ux, uy = abx / unit_div, aby / unit_div
+    start = np.cumsum(real_len, axis=1) - real_len  # arc length at each segment start
     seg_idx = np.arange(s_count)
     # For each vertex i: the last real segment ending at or before it, the first starting at or after it.
     prev_real = np.maximum.accumulate(np.where(ok, seg_idx, -1), axis=1)  # (P, S): last real segment <= j
     prev_at = np.concatenate([np.full((p_count, 1), -1), prev_real], axis=1)  # vertex i -> last real segment <= i-1
     next_real = np.minimum.accumulate(np.where(ok, seg_idx, s_count)[:, ::-1], axis=1)[:, ::-1]
     next_at = np.concatenate([next_real, np.full((p_count, 1), s_count)], axis=1)  # vertex i -> first real >= i
-    last_real = prev_real[:, -1]  # (P,) the segment that extends beyond the end (-1: none)
-    dx = pts[:, :, None, 0] - paths[:, None, :, 0]
-    dy = pts[:, :, None, 1] - paths[:, None, :, 1]
-    nearest = np.argmin(dx * dx + dy * dy, axis=2)  # (P, Q) nearest vertex
+    last_real = prev_real[:, -1:]  # (P, 1) the segment that extends beyond the end (-1: none)
+    nearest = np.empty(px.shape, dtype=np.int64)  # (P, Q) nearest vertex
+    for lo in range(0, p_count, _NEAREST_CHUNK):  # (chunk, Q, M) squared distances, built in place
+        hi = lo + _NEAREST_CHUNK
+        d2 = px[lo:hi, :, None] - ax[lo:hi, None, :]
+        d2 *= d2
+        dy = py[lo:hi, :, None] - ay[lo:hi, None, :]
+        dy *= dy
+        d2 += dy
+        nearest[lo:hi] = np.argmin(d2, axis=2)
+
     rows = np.arange(p_count)[:, None]
+
+    def take(values: FloatArray, idx: npt.NDArray[np.int64]) -> FloatArray:
+        return values[rows, idx]  # take_along_axis(values, idx, 1) without its per-call overhead
+
     best_d = np.full(nearest.shape, np.inf)
     best_s = np.full(nearest.shape, np.nan)
     best_lat = np.full(nearest.shape, np.nan)
-    best_yaw = np.full(nearest.shape, np.nan)
-    for cand in (prev_at[rows, nearest], next_at[rows, nearest]):
+    best_j = np.full(nearest.shape, -1)
+    for cand in (take(prev_at, nearest), take(next_at, nearest)):
         valid = (cand >= 0) & (cand < s_count)
         j = np.clip(cand, 0, s_count - 1)
-        uj = u[rows, j]  # (P, Q, 2)
-        rel = pts - paths[rows, j]
-        along = rel[..., 0] * uj[..., 0] + rel[..., 1] * uj[..., 1]
-        upper = np.where(j == last_real[:, None], np.inf, length[rows, j])
+        ujx, ujy = take(ux, j), take(uy, j)
+        relx, rely = px - take(ax, j), py - take(ay, j)
+        along = relx * ujx + rely * ujy
+        upper = np.where(j == last_real, np.inf, take(length, j))
         along_c = np.clip(along, 0.0, upper)
-        fx, fy = rel[..., 0] - along_c * uj[..., 0], rel[..., 1] - along_c * uj[..., 1]
+        fx, fy = relx - along_c * ujx, rely - along_c * ujy
         d = np.where(valid, fx * fx + fy * fy, np.inf)
         better = d < best_d
         best_d = np.where(better, d, best_d)
-        best_s = np.where(better, start[rows, j] + along_c, best_s)
-        best_lat = np.where(better, uj[..., 0] * rel[..., 1] - uj[..., 1] * rel[..., 0], best_lat)
-        best_yaw = np.where(better, np.arctan2(uj[..., 1], uj[..., 0]), best_yaw)
+        best_s = np.where(better, take(start, j) + along_c, best_s)
+        best_lat = np.where(better, ujx * rely - ujy * relx, best_lat)
+        best_j = np.where(better, j, best_j)
+    found = best_j >= 0
+    jb = np.maximum(best_j, 0)
+    best_yaw = np.where(found, np.arctan2(take(uy, jb), take(ux, jb)), np.nan)
     return best_s, best_lat, best_yaw

@@ -167,12 +167,13 @@ def react(ego: FloatArray, ego_v: FloatArray, path: FloatArray, speed: FloatArra
     a = arc[:, :-1]  # (P, K): the leader at steps 0 ... K-1 moves the follower over the next step
     idx = np.minimum(searchsorted_rows(cum, a), np.maximum(n_keep - 2, 0)[:, None])
     j1 = np.minimum(idx + 1, cum.shape[1] - 1)
-    c0, c1 = np.take_along_axis(cum, idx, 1), np.take_along_axis(cum, j1, 1)
+    rows = np.arange(idx.shape[0])[:, None]
+    c0, c1 = cum[rows, idx], cum[rows, j1]
     with np.errstate(invalid="ignore", divide="ignore"):
         frac = np.clip(np.where(c1 > c0, (a - c0) / (c1 - c0), 0.0), 0.0, 1.0)
 
     def at(values: FloatArray, k: npt.NDArray[np.int64]) -> FloatArray:
-        return np.take_along_axis(values, k, 1)
+        return values[rows, k]
 
     s = at(vs, idx) + frac * (at(vs, j1) - at(vs, idx))
     lat = at(vlat, idx) + frac * (at(vlat, j1) - at(vlat, idx))
