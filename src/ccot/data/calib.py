@@ -6,6 +6,12 @@ Reading: only the globals that a pickled ``dict`` of numpy arrays needs are admi
 refused with an error naming the file. After loading, the object is checked to hold only dicts,
 lists, numbers and non-object numpy arrays.
 
+Reading a whole recording (:func:`load_calibration_stack`): one pass that stacks every frame's
+matrices into (T, ...) arrays. Each pickle still goes through the restricted unpickler; a frame
+whose dict is anything but string keys to numeric numpy arrays sends the whole recording through
+:func:`load_calibration` frame by frame, which raises the same error, naming the same file, as
+before.
+
 Writing (:func:`dumps_calibration`): protocol 2 with numpy 1.x module paths
 (``numpy.core.multiarray._reconstruct``), byte for byte what numpy 1.x writes, so that every
 numpy (1.x, which the maintainers' converter needs, and 2.x) loads the files.
@@ -85,6 +91,10 @@ def _check_plain(obj: Any, where: str) -> None:
         raise TypeError(f"{where}: {type(obj).__name__} is not a dict, list, number or numpy array")
 
 
+def _unpickle_restricted(blob: bytes) -> Any:
+    return _RestrictedUnpickler(io.BytesIO(blob)).load()
+
+
 def load_pickle_restricted(path: Path) -> Any:
     """Load ``path`` admitting only dicts, lists, numbers and numpy arrays.
 
@@ -98,7 +108,7 @@ def load_pickle_restricted(path: Path) -> Any:
     except FileNotFoundError:
         raise DataError(path, "calibration pickle missing (expected a pickled dict of numpy arrays)") from None
     try:
-        obj = _RestrictedUnpickler(io.BytesIO(blob)).load()
+        obj = _unpickle_restricted(blob)
     except pickle.UnpicklingError as err:
         raise DataError(path, f"unsafe or corrupt calibration pickle: {err}; expected a dict of numpy arrays") from None
     except Exception as err:  # truncated or non-pickle bytes raise many types
@@ -123,10 +133,7 @@ def load_calibration(path: Path, cameras: tuple[str, ...] = ()) -> dict[str, np.
     obj = load_pickle_restricted(path)
     if not isinstance(obj, dict):
         raise DataError(path, f"calibration pickle holds a {type(obj).__name__}; expected a dict")
-    required = {"ego_to_world": (4, 4), "lidar_to_ego": (4, 4)}
-    for cam in cameras:
-        required[f"lidar_to_{cam}"] = (4, 4)
-        required[f"intrinsic_{cam}"] = (3, 3)
+    required = calibration_keys(cameras)
     out: dict[str, np.ndarray] = {}
     for key, value in obj.items():
         if key in required or key.startswith(CAMERA_KEYS_PREFIX):
@@ -139,3 +146,73 @@ def load_calibration(path: Path, cameras: tuple[str, ...] = ()) -> dict[str, np.
         if not np.all(np.isfinite(out[key])):
             raise DataError(path, f"calibration {key!r} holds NaN or inf")
     return out
+
+
+def calibration_keys(cameras: tuple[str, ...] = ()) -> dict[str, tuple[int, int]]:
+    """The keys :func:`load_calibration` requires, in its checking order, with their shapes."""
+    required = {"ego_to_world": (4, 4), "lidar_to_ego": (4, 4)}
+    for cam in cameras:
+        required[f"lidar_to_{cam}"] = (4, 4)
+        required[f"intrinsic_{cam}"] = (3, 3)
+    return required
+
+
+_NUMERIC_KINDS = frozenset("biuf")  # bool, int, uint, float: np.asarray(..., float64) cannot fail on them
+
+
+def _stack_simple(paths: list, cameras: tuple[str, ...]) -> dict[str, np.ndarray] | None:
+    """The fast path of :func:`load_calibration_stack`, or None where it must not decide.
+
+    Accepts only frames whose pickle holds a dict of string keys to numeric numpy arrays (what
+    real and simulated files hold), every required key present with its shape, all finite. For
+    those the result is what the frame-by-frame path gives: ``np.asarray(value, float64)`` of
+    each, stacked. Anything else (a missing or unreadable file, another kind of value, a missing
+    key, a wrong shape, NaN) returns None, and the caller re-reads frame by frame for the error.
+    """
+    required = calibration_keys(cameras)
+    keys = {shape: [k for k, s in required.items() if s == shape] for shape in dict.fromkeys(required.values())}
+    per_shape: dict[tuple[int, int], list[list[np.ndarray]]] = {shape: [] for shape in keys}
+    ndarray, numeric = np.ndarray, _NUMERIC_KINDS
+    for path in paths:
+        with open(path, "rb") as fh:
+            obj = _unpickle_restricted(fh.read())
+        if type(obj) is not dict:
+            return None
+        for key, value in obj.items():
+            # A subclass, an object array or a non-numeric dtype could behave otherwise.
+            if type(key) is not str or type(value) is not ndarray or value.dtype.kind not in numeric:
+                return None
+        for shape, names in keys.items():
+            per_shape[shape].append([obj[k] for k in names])  # KeyError: handled by the caller
+    out: dict[str, np.ndarray] = {}
+    for shape, names in keys.items():
+        stacked = np.asarray(per_shape[shape], dtype=np.float64)  # (T, K, *shape); ragged: ValueError
+        if stacked.shape != (len(paths), len(names), *shape) or not np.isfinite(stacked).all():
+            return None
+        for j, key in enumerate(names):
+            out[key] = np.ascontiguousarray(stacked[:, j])
+    return {key: out[key] for key in required}
+
+
+def load_calibration_stack(paths: list, cameras: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Every frame's calibration of one recording, stacked: ``key -> (T, 4, 4)`` or ``(T, 3, 3)``.
+
+    Args:
+        paths: the recording's ``calib/<scenario>/<scenario>_NNN.pkl`` files, in frame order.
+        cameras: as for :func:`load_calibration`.
+
+    Returns:
+        float64 arrays for ``ego_to_world``, ``lidar_to_ego``, ``lidar_to_<cam>`` and
+        ``intrinsic_<cam>`` (cameras in ``cameras``), equal to stacking :func:`load_calibration`'s.
+
+    Raises:
+        DataError: the first bad frame's error from :func:`load_calibration`, naming its file.
+    """
+    try:
+        stacked = _stack_simple(paths, cameras)
+    except Exception:  # noqa: BLE001 - any failure is diagnosed (and raised) by the frame-by-frame path
+        stacked = None
+    if stacked is not None:
+        return stacked
+    calibs = [load_calibration(Path(p), cameras) for p in paths]
+    return {key: np.stack([c[key] for c in calibs]) for key in calibration_keys(cameras)}
