@@ -8,11 +8,21 @@ meta files, the per-agent per-frame label files and calibration pickles, and ret
 Coordinates (see docs/data.md): label rows are in the viewing agent's LiDAR frame (CARLA,
 left-handed); world poses are ``ego_to_world @ lidar_to_ego @ p_lidar`` in CARLA's world, then
 converted once by :func:`ccot.geometry.carla_to_right_handed`. Loading tracks opens no image.
+
+Speed (the build's speed on the real 57k-frame set): a recording's label files are read as bytes
+and parsed in one vectorised pass (:func:`parse_label_files`), its calibration pickles stacked in
+one pass (:func:`ccot.data.calib.load_calibration_stack`). Input that the fast passes do not
+accept as plain (a byte other than printable ASCII or newline, a malformed row, NaN where it is
+not allowed, an odd pickle...) goes through the line-by-line, frame-by-frame checks instead, which
+raise the error naming the file and line; the fast passes only ever return what those would.
 """
 
 from __future__ import annotations
 
+import operator
+import os
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
@@ -22,7 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt
 
 from ccot.config import validate_config
 from ccot.constants import DEFAULT_EGO_SIZE_M, DT_S
-from ccot.data.calib import load_calibration
+from ccot.data.calib import load_calibration_stack
 from ccot.data.errors import DataError
 from ccot.data.types import (
     AGENTS,
@@ -131,7 +141,10 @@ def read_text_file(path: Path, what: str) -> str:
         FileNotFoundError: ``path`` does not exist (callers say which file was expected).
         DataError: a byte that is not UTF-8, naming the file, its line and the byte's offset.
     """
-    raw = path.read_bytes()
+    return _decode_text(path.read_bytes(), path, what)
+
+
+def _decode_text(raw: bytes, path: Path | str, what: str) -> str:
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError as err:
@@ -313,33 +326,40 @@ def parse_meta(path: Path, name: str) -> ScenarioMeta:
 FRAME_DIGITS = 3  # frame numbers in file names: exactly three digits, 1-based (``_001`` ...)
 
 
-def _frame_files(folder: Path, name: str, suffix: str) -> dict[int, Path]:
-    """``frame number -> path`` of ``<name>_NNN<suffix>`` in ``folder``.
+def _frame_files(folder: Path, name: str, suffix: str) -> dict[int, str]:
+    """``frame number -> file name`` of ``<name>_NNN<suffix>`` in ``folder``.
 
     Raises:
         DataError: a frame file whose number does not have exactly three digits (``_0010`` beside
             ``_010`` would be a second frame 10: the maintainers' converter reads ``int(NNN)``).
     """
     pattern = re.compile(rf"^{re.escape(name)}_(\d+){re.escape(suffix)}$")
-    out: dict[int, Path] = {}
-    odd: list[Path] = []
-    for p in sorted(folder.iterdir()):
-        m = pattern.match(p.name)
+    out: dict[int, str] = {}
+    odd: list[str] = []
+    for file_name in sorted(os.listdir(folder)):  # names, not Paths: a Path costs microseconds per file
+        m = pattern.match(file_name)
         if m is None:
             continue
         if len(m.group(1)) != FRAME_DIGITS:
-            odd.append(p)
+            odd.append(file_name)
         else:
-            out[int(m.group(1))] = p
-    for p in odd:
-        number = int(pattern.match(p.name).group(1))  # type: ignore[union-attr]
-        clash = f"; it duplicates frame {number} ({out[number].name})" if number in out else ""
-        raise DataError(p, f"frame file name needs exactly {FRAME_DIGITS} digits ({name}_NNN{suffix}){clash}")
+            out[int(m.group(1))] = file_name
+    for file_name in odd:
+        number = int(pattern.match(file_name).group(1))  # type: ignore[union-attr]
+        clash = f"; it duplicates frame {number} ({out[number]})" if number in out else ""
+        raise DataError(folder / file_name,
+                        f"frame file name needs exactly {FRAME_DIGITS} digits ({name}_NNN{suffix}){clash}")
     return out
 
 
 def list_label_frames(ref: ScenarioRef, agent: str, min_frames: int) -> tuple[np.ndarray, list[Path]]:
     """Contiguous frame numbers and label paths of one agent's recording."""
+    frames, folder, names = _label_frames(ref, agent, min_frames)
+    return frames, [folder / n for n in names]
+
+
+def _label_frames(ref: ScenarioRef, agent: str, min_frames: int) -> tuple[np.ndarray, Path, list[str]]:
+    """Contiguous frame numbers, the label folder and its file names, in frame order."""
     folder = ref.agent_dir(agent) / "label" / ref.name
     if not folder.is_dir():
         raise DataError(folder, f"label folder missing (expected {agent}/label/{ref.name}/{ref.name}_NNN.txt files)")
@@ -352,7 +372,7 @@ def list_label_frames(ref: ScenarioRef, agent: str, min_frames: int) -> tuple[np
         missing = list(range(int(frames[gaps[0]]) + 1, int(frames[gaps[0] + 1])))
         raise DataError(folder, f"frames missing in the middle of the recording: {missing[:10]} "
                                 f"(expected contiguous frames {frames[0]}..{frames[-1]})")
-    return frames, [files[int(f)] for f in frames]
+    return frames, folder, [files[f] for f in frames.tolist()]
 
 
 @dataclass
@@ -378,36 +398,158 @@ class LabelRows:
         return int(np.isnan(self.header_velocity).any(axis=1).sum() + np.isnan(self.velocity).any(axis=1).sum())
 
 
-def _check_finite(numbers: np.ndarray, rows: list[list[str]], paths: list[Path], fidx: list[int],
-                  lines: list[int]) -> None:
-    """Positions, sizes and yaws must be finite; stored vx, vy may be NaN (kept as missing), never inf."""
+def _not_finite(numbers: np.ndarray) -> np.ndarray:
+    """(R, 9) mask of values that are wrong: positions, sizes and yaws must be finite; stored vx, vy
+    may be NaN (kept as missing), never inf."""
     bad = ~np.isfinite(numbers)
     bad[:, 7:9] &= ~np.isnan(numbers[:, 7:9])
+    return bad
+
+
+def _check_finite(numbers: np.ndarray, rows: list[list[str]], paths: Sequence[Path | str], fidx: list[int],
+                  lines: list[int]) -> None:
+    """Positions, sizes and yaws must be finite; stored vx, vy may be NaN (kept as missing), never inf."""
+    bad = _not_finite(numbers)
     if bad.any():
         r, c = (int(i) for i in np.argwhere(bad)[0])
         allowed = "a finite number or nan" if c in (7, 8) else "a finite number"
         raise DataError(paths[fidx[r]], f"token {c + 2} is {rows[r][c + 1]!r}; expected {allowed}", line=lines[r])
 
 
-def parse_label_files(paths: list[Path]) -> LabelRows:
+def parse_label_files(paths: Sequence[Path | str]) -> LabelRows:
     """Parse one agent's label files in one pass into numpy arrays.
 
     Blank lines after the header (an extra trailing newline is one) are ignored and counted. A
     stored velocity (header or row vx, vy) may be ``nan``: it is kept as NaN and only an error
     where it would be used (see :func:`load_scenario`).
 
+    The files are read as bytes and, when they are plain (see :func:`_parse_plain_label_files`),
+    parsed together with numpy; otherwise, or when anything in them is wrong, line by line
+    (:func:`_parse_label_files_checked`), which finds and names the first error.
+
     Raises:
         DataError: naming the file and line of a byte that is not UTF-8, a blank or malformed
             header, a wrong token count, a non-number, NaN or inf (NaN is allowed in vx, vy), an
             unknown class, a bad visibility flag or id.
+        OSError: a label file that cannot be read (missing, a folder...).
     """
+    try:
+        blobs = []
+        for path in paths:
+            with open(path, "rb") as fh:
+                blobs.append(fh.read())
+    except OSError:
+        return _parse_label_files_checked(paths)  # reads again, raising at the same file
+    rows = _parse_plain_label_files(blobs)
+    return rows if rows is not None else _parse_label_files_checked(paths, blobs)
+
+
+_PLAIN_BYTE = np.zeros(256, dtype=bool)  # printable ASCII and newline: what a label file is written with
+_PLAIN_BYTE[0x20:0x7F] = True
+_PLAIN_BYTE[0x0A] = True
+_NEWLINE, _SPACE = 0x0A, 0x20
+_CLASS_SET = frozenset(CLASSES)
+_VISIBILITY_TOKENS = frozenset(("True", "False"))
+
+
+def _gather(items: list[str], index: np.ndarray) -> list[str]:
+    """``[items[i] for i in index]`` without a Python-level loop."""
+    if index.size == 0:
+        return []
+    if index.size == 1:
+        return [items[int(index[0])]]
+    return list(operator.itemgetter(*index.tolist())(items))
+
+
+def _parse_plain_label_files(blobs: list[bytes]) -> LabelRows | None:
+    """The fast path of :func:`parse_label_files`: all files at once, or None where it must not decide.
+
+    It accepts only plain, well-formed input: every byte printable ASCII or a newline (so tokens
+    are separated by spaces, as ``str.split`` would split them), a 2-token header in every file,
+    13 tokens or none on every other line, numbers, classes, ids and flags all valid. For such
+    input it returns exactly what :func:`_parse_label_files_checked` returns (the same parsers:
+    ``float`` for the header, numpy's string-to-number conversion for the rows), except that
+    ``category`` holds the class names in a string array of their own length. Anything else
+    (a tab, ``\r``, a non-ASCII byte, an empty file, any error) returns None.
+    """
+    if not all(blobs):
+        return None  # an empty file: its error comes from the checked path
+    terminated = [b if b.endswith(b"\n") else b + b"\n" for b in blobs]  # as split("\n") + pop would read
+    data = b"".join(terminated)
+    buf = np.frombuffer(data, dtype=np.uint8)
+    if not _PLAIN_BYTE[buf].all():
+        return None
+    newline = buf == _NEWLINE
+    in_token = ~newline & (buf != _SPACE)
+    token_start = in_token.copy()
+    token_start[1:] &= ~in_token[:-1]
+    line_of_byte = np.cumsum(newline) - newline  # a newline belongs to the line it ends
+    num_lines = int(newline.sum())
+    tokens_per_line = np.bincount(line_of_byte[token_start], minlength=num_lines)
+    file_size = np.fromiter(map(len, terminated), dtype=np.int64, count=len(terminated))
+    file_start = np.cumsum(file_size) - file_size
+    header_line = line_of_byte[file_start]  # (T,) global line index of each file's line 1
+    if (tokens_per_line[header_line] != 2).any():
+        return None
+    is_header = np.zeros(num_lines, dtype=bool)
+    is_header[header_line] = True
+    body = tokens_per_line[~is_header]
+    if ((body != 0) & (body != _LABEL_TOKENS)).any():
+        return None
+    tokens = data.decode("ascii").split()
+    first_token = np.cumsum(tokens_per_line) - tokens_per_line  # (lines,) index of each line's first token
+    try:
+        header = np.fromiter(map(float, _gather(tokens, (first_token[header_line][:, None] + np.arange(2)).ravel())),
+                             dtype=np.float64, count=2 * len(blobs)).reshape(-1, 2)
+    except ValueError:
+        return None
+    if np.isinf(header).any():
+        return None
+    object_line = np.flatnonzero(~is_header & (tokens_per_line == _LABEL_TOKENS))
+    file_of_line = np.repeat(np.arange(len(blobs)), np.diff(np.append(header_line, num_lines)))
+    fidx = file_of_line[object_line]
+    row_token = first_token[object_line]
+    num_rows = object_line.size
+    try:
+        numbers = np.array(_gather(tokens, (row_token[:, None] + np.arange(1, 10)).ravel()),
+                           dtype=np.float64).reshape(num_rows, 9)
+        ids = np.array(_gather(tokens, row_token + 10), dtype=np.int64).reshape(num_rows)
+        pts = np.array(_gather(tokens, row_token + 11), dtype=np.int64).reshape(num_rows)
+    except (ValueError, OverflowError):
+        return None
+    if _not_finite(numbers).any():
+        return None
+    category = _gather(tokens, row_token)
+    vis_token = _gather(tokens, row_token + 12)
+    if not (_CLASS_SET.issuperset(category) and _VISIBILITY_TOKENS.issuperset(vis_token)):
+        return None
+    return LabelRows(
+        header_velocity=header,
+        frame_index=fidx,
+        line=object_line - header_line[fidx] + 1,
+        category=np.array(category, dtype=str),
+        xyz=numbers[:, 0:3],
+        lwh=numbers[:, 3:6],
+        yaw=numbers[:, 6],
+        velocity=numbers[:, 7:9],
+        ids=ids,
+        num_lidar_pts=pts,
+        visible=np.fromiter(map("True".__eq__, vis_token), dtype=bool, count=num_rows),
+        blank_lines=int((body == 0).sum()),
+    )
+
+
+def _parse_label_files_checked(paths: Sequence[Path | str], blobs: list[bytes] | None = None) -> LabelRows:
+    """:func:`parse_label_files` line by line, checking each line (``blobs``: the files' bytes, if read)."""
     header = np.empty((len(paths), 2), dtype=np.float64)
     rows: list[list[str]] = []
     fidx: list[int] = []
     lines: list[int] = []
     blank = 0
     for i, path in enumerate(paths):
-        file_lines = read_text_file(path, "label file").split("\n")
+        path = Path(path)
+        raw = path.read_bytes() if blobs is None else blobs[i]
+        file_lines = _decode_text(raw, path, "label file").split("\n")
         if file_lines and file_lines[-1] == "":
             file_lines.pop()  # the newline that ends the last line
         if not file_lines:
@@ -532,7 +674,7 @@ def finite_difference_velocity(xy: np.ndarray, present: np.ndarray, dt: float = 
 
 
 def _refuse_nan_in_use(used: np.ndarray, stored: np.ndarray, actor: np.ndarray, frame: np.ndarray, keep: np.ndarray,
-                       rows: LabelRows, paths: list[Path], why: str) -> None:
+                       rows: LabelRows, paths: Sequence[Path | str], why: str) -> None:
     """A stored velocity that is NaN is only an error where it is used (``used``: (N, T))."""
     bad = used & np.isnan(stored).any(axis=-1)
     if bad.any():
@@ -543,7 +685,7 @@ def _refuse_nan_in_use(used: np.ndarray, stored: np.ndarray, actor: np.ndarray, 
 
 
 def _build_tracks(
-    rows: LabelRows, agent_pose: np.ndarray, num_frames: int, cfg: LoaderConfig, paths: list[Path]
+    rows: LabelRows, agent_pose: np.ndarray, num_frames: int, cfg: LoaderConfig, paths: Sequence[Path | str]
 ) -> tuple[ActorTracks, np.ndarray, int]:
     """Other actors' world tracks and the agent's own box size from its label rows.
 
@@ -676,17 +818,20 @@ def load_scenario(ref: ScenarioRef, cfg: LoaderConfig | None = None) -> Scenario
     if meta.is_accident != ref.is_accident:
         raise DataError(ref.meta_path, f"meta line 1 says {'accident' if meta.is_accident else 'no collision'} "
                                        f"but the scenario lies under {ref.scenario_type}", line=1)
-    frames, label_paths = list_label_frames(ref, cfg.agent, cfg.min_frames)
+    frames, label_dir, label_names = _label_frames(ref, cfg.agent, cfg.min_frames)
     notes = _check_last_frame(ref, meta, frames, cfg.agent, cfg.check_last_frame)
+    # Paths as strings: building a Path costs a few microseconds, as much as parsing a label file.
+    stems = [f"{ref.name}_{fr:03d}" for fr in frames.tolist()]
+    label_paths = [f"{label_dir}{os.sep}{n}" for n in label_names]
     calib_dir = ref.agent_dir(cfg.agent) / "calib" / ref.name
-    calibs = [load_calibration(calib_dir / f"{ref.name}_{int(fr):03d}.pkl", cfg.cameras) for fr in frames]
-    ego_to_world = np.stack([c["ego_to_world"] for c in calibs])
-    lidar_to_ego = np.stack([c["lidar_to_ego"] for c in calibs])
+    calibs = load_calibration_stack([f"{calib_dir}{os.sep}{stem}.pkl" for stem in stems], cfg.cameras)
+    ego_to_world = calibs["ego_to_world"]
+    lidar_to_ego = calibs["lidar_to_ego"]
     calibration = Calibration(
         ego_to_world=ego_to_world,
         lidar_to_ego=lidar_to_ego,
-        lidar_to_camera={cam: np.stack([c[f"lidar_to_{cam}"] for c in calibs]) for cam in cfg.cameras},
-        intrinsic={cam: np.stack([c[f"intrinsic_{cam}"] for c in calibs]) for cam in cfg.cameras},
+        lidar_to_camera={cam: calibs[f"lidar_to_{cam}"] for cam in cfg.cameras},
+        intrinsic={cam: calibs[f"intrinsic_{cam}"] for cam in cfg.cameras},
     )
     rows = parse_label_files(label_paths)
     num_frames = frames.size
@@ -712,10 +857,8 @@ def load_scenario(ref: ScenarioRef, cfg: LoaderConfig | None = None) -> Scenario
         size=np.asarray(self_size, dtype=np.float64),
         stored_velocity=stored_v,
     )
-    camera_paths = {
-        cam: [ref.agent_dir(cfg.agent) / cam / ref.name / f"{ref.name}_{int(fr):03d}.jpg" for fr in frames]
-        for cam in cfg.cameras
-    }
+    camera_dirs = {cam: ref.agent_dir(cfg.agent) / cam / ref.name for cam in cfg.cameras}
+    camera_paths = {cam: [folder.joinpath(f"{stem}.jpg") for stem in stems] for cam, folder in camera_dirs.items()}
     collision_frame = int(frames[-1]) + cfg.collision_frame_offset if ref.is_accident else None
     return Scenario(
         ref=ref,
