@@ -68,11 +68,18 @@ def dumps_calibration(calib: dict) -> bytes:
     return bytes(out)
 
 
+_RESOLVED_GLOBALS: dict[tuple[str, str], Any] = {}  # allowed globals, imported once (every pickle names them)
+
+
 class _RestrictedUnpickler(pickle.Unpickler):
     def find_class(self, module: str, name: str) -> Any:
-        if (module, name) not in _ALLOWED_GLOBALS:
+        key = (module, name)
+        if key not in _ALLOWED_GLOBALS:
             raise pickle.UnpicklingError(f"refused global {module}.{name}")
-        return super().find_class(module, name)
+        found = _RESOLVED_GLOBALS.get(key)
+        if found is None:
+            found = _RESOLVED_GLOBALS[key] = super().find_class(module, name)
+        return found
 
 
 def _check_plain(obj: Any, where: str) -> None:
@@ -174,8 +181,8 @@ def _stack_simple(paths: list, cameras: tuple[str, ...]) -> dict[str, np.ndarray
     per_shape: dict[tuple[int, int], list[list[np.ndarray]]] = {shape: [] for shape in keys}
     ndarray, numeric = np.ndarray, _NUMERIC_KINDS
     for path in paths:
-        with open(path, "rb") as fh:
-            obj = _unpickle_restricted(fh.read())
+        with open(path, "rb") as fh:  # a buffered file: the unpickler peeks ahead instead of one read per opcode
+            obj = _RestrictedUnpickler(fh).load()
         if type(obj) is not dict:
             return None
         for key, value in obj.items():
