@@ -444,9 +444,7 @@ def parse_label_files(paths: Sequence[Path | str]) -> LabelRows:
     return rows if rows is not None else _parse_label_files_checked(paths, blobs)
 
 
-_PLAIN_BYTE = np.zeros(256, dtype=bool)  # printable ASCII and newline: what a label file is written with
-_PLAIN_BYTE[0x20:0x7F] = True
-_PLAIN_BYTE[0x0A] = True
+_PLAIN_BYTES = bytes(range(0x20, 0x7F)) + b"\n"  # printable ASCII and newline: what a label file is written with
 _NEWLINE, _SPACE = 0x0A, 0x20
 _CLASS_SET = frozenset(CLASSES)
 _VISIBILITY_TOKENS = frozenset(("True", "False"))
@@ -476,19 +474,19 @@ def _parse_plain_label_files(blobs: list[bytes]) -> LabelRows | None:
         return None  # an empty file: its error comes from the checked path
     terminated = [b if b.endswith(b"\n") else b + b"\n" for b in blobs]  # as split("\n") + pop would read
     data = b"".join(terminated)
-    buf = np.frombuffer(data, dtype=np.uint8)
-    if not _PLAIN_BYTE[buf].all():
+    if data.translate(None, _PLAIN_BYTES):  # what is left is neither printable ASCII nor a newline
         return None
+    buf = np.frombuffer(data, dtype=np.uint8)
     newline = buf == _NEWLINE
+    line_end = np.flatnonzero(newline)  # (lines,) byte offset of each line's newline
+    num_lines = line_end.size
     in_token = ~newline & (buf != _SPACE)
     token_start = in_token.copy()
     token_start[1:] &= ~in_token[:-1]
-    line_of_byte = np.cumsum(newline) - newline  # a newline belongs to the line it ends
-    num_lines = int(newline.sum())
-    tokens_per_line = np.bincount(line_of_byte[token_start], minlength=num_lines)
+    # A byte's line is the number of newlines before it.
+    tokens_per_line = np.bincount(np.searchsorted(line_end, np.flatnonzero(token_start)), minlength=num_lines)
     file_size = np.fromiter(map(len, terminated), dtype=np.int64, count=len(terminated))
-    file_start = np.cumsum(file_size) - file_size
-    header_line = line_of_byte[file_start]  # (T,) global line index of each file's line 1
+    header_line = np.searchsorted(line_end, np.cumsum(file_size) - file_size)  # (T,) global line index of line 1
     if (tokens_per_line[header_line] != 2).any():
         return None
     is_header = np.zeros(num_lines, dtype=bool)
@@ -684,6 +682,18 @@ def _refuse_nan_in_use(used: np.ndarray, stored: np.ndarray, actor: np.ndarray, 
                                                     "expected finite vx vy here", line=int(rows.line[r]))
 
 
+def _nanmedian_over_frames(values: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(values, axis=1)`` of an (N, T, K) array with a finite value in every (n, k),
+    bit for bit and without numpy's per-row fallback for small arrays: the middle of the sorted
+    finite values, or the mean ``(a + b) / 2`` of the two middle ones (both of numpy's median
+    paths compute ``(a + a) / 2 == a`` and ``(a + b) / 2``)."""
+    ordered = np.sort(values, axis=1)  # NaN sorts last
+    count = np.count_nonzero(~np.isnan(values), axis=1)[:, None, :]  # (N, 1, K)
+    high = count // 2
+    low = np.where(count % 2 == 1, high, high - 1)
+    return (np.take_along_axis(ordered, low, axis=1)[:, 0] + np.take_along_axis(ordered, high, axis=1)[:, 0]) / 2
+
+
 def _build_tracks(
     rows: LabelRows, agent_pose: np.ndarray, num_frames: int, cfg: LoaderConfig, paths: Sequence[Path | str]
 ) -> tuple[ActorTracks, np.ndarray, int]:
@@ -698,8 +708,9 @@ def _build_tracks(
     is_self = rows.ids == SELF_ID
     # The agent's own box: median over frames of the id -100 rows.
     self_frames = rows.frame_index[is_self]
-    if np.unique(self_frames).size != self_frames.size:
-        r = np.flatnonzero(is_self)[np.flatnonzero(np.diff(np.sort(self_frames)) == 0)[0]]
+    repeated = np.diff(np.sort(self_frames)) == 0
+    if repeated.any():
+        r = np.flatnonzero(is_self)[np.flatnonzero(repeated)[0]]
         raise DataError(paths[rows.frame_index[r]], "two self rows (id -100) in one file; expected at most one")
     if is_self.any():
         self_size = np.median(rows.lwh[is_self], axis=0)
@@ -741,7 +752,7 @@ def _build_tracks(
     stored[actor, f] = stored_v
     lwh = np.full((n, num_frames, 3), np.nan)
     lwh[actor, f] = rows.lwh[keep]
-    sizes = np.nanmedian(lwh, axis=1) if n else np.zeros((0, 3))
+    sizes = _nanmedian_over_frames(lwh) if n else np.zeros((0, 3))
     pts = np.zeros((n, num_frames), dtype=np.int64)
     pts[actor, f] = rows.num_lidar_pts[keep]
     vis = np.zeros((n, num_frames), dtype=bool)
