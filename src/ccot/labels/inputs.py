@@ -71,8 +71,7 @@ class WindowInput:
             "history_times_s": np.round(self.history_times_s, 3).tolist(),
             "ego_history": ego.tolist(),  # H x [x, y, yaw, speed]
             "ego_speed_mps": round(self.ego_speed_mps, nd),
-            "actors": [{"id": a.actor_id, "category": a.category,
-                        "history": [None if np.isnan(p).any() else p.tolist() for p in np.round(a.xy, nd)]}
+            "actors": [{"id": a.actor_id, "category": a.category, "history": _points_or_null(a.xy, nd)}
                        for a in self.actors],
             "images": [{"time_s": img.time_offset_s, "camera": img.camera, "path": img.path} for img in self.images],
         }
@@ -91,6 +90,13 @@ class WindowInput:
         return cls(scenario=scenario, scenario_type=scenario_type, agent=agent, frame=frame,
                    history_times_s=np.asarray(inputs["history_times_s"], dtype=np.float64),
                    ego_xy=ego[:, :2], ego_yaw=ego[:, 2], ego_speed=ego[:, 3], actors=actors, images=images)
+
+
+def _points_or_null(xy: npt.NDArray[np.float64], nd: int) -> list[list[float] | None]:
+    """(H, 2) -> rounded [x, y] lists, ``None`` for a sample with a NaN coordinate (actor absent)."""
+    rounded = np.round(xy, nd)
+    absent = np.isnan(rounded).any(axis=1).tolist()
+    return [None if gone else p for p, gone in zip(rounded.tolist(), absent, strict=True)]
 
 
 def record_window_input(record: dict[str, Any]) -> WindowInput:

@@ -28,7 +28,10 @@ __all__ = ["answer_text", "build_messages", "image_paths", "leaf_rule", "load_te
 
 
 def _points(xy: np.ndarray) -> str:
-    return "[" + ", ".join("null" if np.isnan(x) else f"[{x:.2f}, {y:.2f}]" for x, y in xy) + "]"
+    """``[[x, y], ...]`` with 2 decimals, ``null`` for a sample whose x is NaN: one %-format pass."""
+    absent = np.isnan(xy[:, 0])
+    pattern = ", ".join(["null" if gone else "[%.2f, %.2f]" for gone in absent.tolist()])
+    return "[" + pattern % tuple(xy[~absent].ravel().tolist()) + "]"
 
 
 def user_text(window: WindowInput) -> str:
@@ -89,7 +92,8 @@ def build_messages(
         {"role": "user", "content": user_content},
     ]
     if target is not None:
-        answer = target_to_json(target_for_variant(target, variant), variant)
+        # The full variant's answer is the full target itself (target_to_json validates it either way).
+        answer = target_to_json(target if variant == "full" else target_for_variant(target, variant), variant)
         messages.append({"role": "assistant", "content": [{"type": "text", "text": answer}]})
     return messages
 

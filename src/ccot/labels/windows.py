@@ -8,6 +8,7 @@ place (:meth:`WindowConfig.frames`). Two views of a window exist and never mix:
 
 from __future__ import annotations
 
+import os
 from collections import Counter
 from dataclasses import dataclass
 
@@ -105,7 +106,7 @@ class History:
     actor_categories: tuple[str, ...]
     actor_present: npt.NDArray[np.bool_]  # (N, t+1)
     actor_xy: npt.NDArray[np.float64]  # (N, t+1, 2)
-    camera_paths: dict[str, list[str]]  # camera -> (t+1,) paths
+    camera_paths: dict[str, list[str | os.PathLike[str]]]  # camera -> (t+1,) paths (made str when sampled)
 
 
 def history_of(scenario: Scenario, index: int) -> History:
@@ -123,7 +124,7 @@ def history_of(scenario: Scenario, index: int) -> History:
         actor_categories=tuple(scenario.actors.categories),
         actor_present=scenario.actors.present[:, s].copy(),
         actor_xy=scenario.actors.xyz[:, s, :2].copy(),
-        camera_paths={cam: [str(p) for p in paths[s]] for cam, paths in scenario.camera_paths.items()},
+        camera_paths={cam: list(paths[s]) for cam, paths in scenario.camera_paths.items()},
     )
 
 
@@ -134,18 +135,17 @@ def window_input(history: History, cfg: WindowConfig) -> WindowInput:
     idx = np.arange(t - hist, t + 1)
     origin, heading = history.ego_xy[t], float(history.ego_yaw[t])
     ego_local, ego_yaw_local = to_local_frame(history.ego_xy[idx], history.ego_yaw[idx], origin, heading)
-    actors = []
-    for n in range(history.actor_ids.size):
-        if not history.actor_present[n, t] or history.actor_categories[n] not in VEHICLE_CLASSES:
-            continue
-        if np.linalg.norm(history.actor_xy[n, t] - origin) > cfg.history_radius_m:
-            continue
-        xy = np.where(history.actor_present[n, idx, None], history.actor_xy[n, idx], np.nan)
-        local, _ = to_local_frame(xy, np.zeros(idx.size), origin, heading)
-        actors.append(ActorHistory(int(history.actor_ids[n]), history.actor_categories[n], local))
+    vehicle = np.array([c in VEHICLE_CLASSES for c in history.actor_categories], dtype=bool)
+    offset = history.actor_xy[:, t] - origin  # (N, 2)
+    near = np.sqrt(offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1]) <= cfg.history_radius_m
+    shown = np.flatnonzero(history.actor_present[:, t] & vehicle & near)
+    xy = np.where(history.actor_present[shown][:, idx, None], history.actor_xy[shown][:, idx], np.nan)  # (A, H, 2)
+    local, _ = to_local_frame(xy, np.zeros(xy.shape[:2]), origin, heading)
+    ids = history.actor_ids[shown].tolist()
+    actors = [ActorHistory(ids[a], history.actor_categories[n], local[a]) for a, n in enumerate(shown.tolist())]
     period = cfg.frames(cfg.camera_period_s)
     images = tuple(
-        CameraImage(round((k - t) * DT_S, 3), cam, history.camera_paths[cam][k])
+        CameraImage(round((k - t) * DT_S, 3), cam, str(history.camera_paths[cam][k]))
         for k in range(t - hist, t + 1, period)
         for cam in cfg.cameras
     )
