@@ -33,7 +33,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
     Subcommand("make-tiny-model", "make_tiny_model", "ccot.train.tiny_base:run",
                "Build the tiny Qwen2.5-VL offline, its language model pre-trained on a train split (dataset=DIR), or random (out_dir=DIR)."),
     Subcommand("train", "train", "ccot.train.recipe:run",
-               "LoRA fine-tuning of Qwen2.5-VL on a built dataset (data.dataset=DIR out_dir=OUT, experiment=...)."),
+               "LoRA fine-tuning of Qwen2.5-VL on a built dataset (dataset=DIR out_dir=OUT, experiment=...)."),
     Subcommand("merge", "merge", "ccot.train.merge:run",
                "Merge a LoRA adapter into its base model for inference servers (adapter=DIR out_dir=OUT)."),
     Subcommand("eval", "eval", "ccot.eval.evaluate:run",

@@ -275,7 +275,7 @@ def run(cfg: DictConfig) -> int:
     steps = [f"train.epochs={cfg.train_epochs}", f"train.eval_every_steps={cfg.eval_every_steps}"]
     if cfg.train_max_steps is not None:
         steps.append(f"train.max_steps={cfg.train_max_steps}")
-    _stage("train", "train", [f"data.dataset={d['dataset']}", f"out_dir={d['train']}", f"seed={cfg.seed}",
+    _stage("train", "train", [f"dataset={d['dataset']}", f"out_dir={d['train']}", f"seed={cfg.seed}",
                               f"model.path={base}", *st.get("train", []), *steps])
 
     gen = [f"dataset={d['dataset']}", f"batch_size={cfg.eval_batch_size}", f"max_new_tokens={cfg.max_new_tokens}",

@@ -122,3 +122,21 @@ def test_eval_every_steps_needs_a_val_split(tmp_path):
     with pytest.raises(ConfigError, match="no val.jsonl"):
         validate(compose("train", [f"data.dataset={tmp_path / 'd'}", f"out_dir={tmp_path / 'o'}", "train=tiny"]))
     assert compose("train", BASE).train.eval_every_steps is None  # the paper recipe: off unless asked
+
+
+def test_dataset_is_the_name_every_stage_uses(tmp_path):
+    from ccot.config import ConfigError
+    from ccot.train.recipe import validate
+
+    for name in ("d", "other"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "train.jsonl").write_text("{}\n")
+    dataset_dir, *_ = validate(compose("train", [f"dataset={tmp_path / 'd'}", f"out_dir={tmp_path / 'o'}"]))
+    assert dataset_dir == tmp_path / "d"
+    same, *_ = validate(compose("train", [f"data.dataset={tmp_path / 'd'}", f"out_dir={tmp_path / 'o'}"]))
+    assert same == dataset_dir  # the spelling inside the data group still works
+    with pytest.raises(ConfigError, match="disagree"):
+        validate(compose("train", [f"dataset={tmp_path / 'd'}", f"data.dataset={tmp_path / 'other'}",
+                                   f"out_dir={tmp_path / 'o'}"]))
+    with pytest.raises(ConfigError, match="dataset is required"):
+        validate(compose("train", [f"out_dir={tmp_path / 'o'}"]))

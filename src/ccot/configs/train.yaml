@@ -1,13 +1,13 @@
 # ccot train: LoRA fine-tuning of Qwen2.5-VL on DeepAccident-CCoT records (src/ccot/train/recipe.py).
 #
 # CPU smoke run, tiny offline model (built on the fly into ~/.cache/ccot if missing):
-#   ccot train train=tiny data.dataset=outputs/dataset out_dir=outputs/train/tiny
+#   ccot train train=tiny dataset=outputs/dataset out_dir=outputs/train/tiny
 # The paper's setting (Qwen2.5-VL-7B, LoRA r=8, 40 epochs, AdamW), one row of Table 2 each:
-#   ccot train experiment=ccot_full data.dataset=outputs/dataset out_dir=outputs/train/ccot_full
-#   ccot train experiment=wo_cf     data.dataset=outputs/dataset out_dir=outputs/train/wo_cf
+#   ccot train experiment=ccot_full dataset=outputs/dataset out_dir=outputs/train/ccot_full
+#   ccot train experiment=wo_cf     dataset=outputs/dataset out_dir=outputs/train/wo_cf
 # Multi-GPU (4 GPUs as in the paper; see docs/training.md for DeepSpeed / FSDP / 8 GPUs):
 #   accelerate launch --config_file src/ccot/configs/accelerate/ddp_4gpu.yaml -m ccot.cli train \
-#     experiment=ccot_full data.dataset=outputs/dataset out_dir=outputs/train/ccot_full
+#     experiment=ccot_full dataset=outputs/dataset out_dir=outputs/train/ccot_full
 # Continue an interrupted run: add resume=true; replace a previous run: overwrite=true.
 defaults:
   - model: tiny
@@ -21,3 +21,4 @@ out_dir: ???          # refused when non-empty unless resume=true or overwrite=t
 resume: false         # continue from the last checkpoint-* in out_dir (same data order)
 overwrite: false      # replace a previous ccot run in out_dir
 seed: 0               # model init of new weights (LoRA), data order, dropout
+dataset: null         # the `ccot build` folder (dataset=DIR, as every stage names it); stored as data.dataset

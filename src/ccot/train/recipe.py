@@ -158,8 +158,14 @@ def validate(cfg: DictConfig) -> tuple[Path, Path, str | None, dict[str, Any] | 
         ConfigError: missing or mistyped keys (e.g. ``overwrite=no``), missing dataset, a non-empty
             ``out_dir`` without ``resume=true`` / ``overwrite=true``, or no readable checkpoint.
     """
+    top = cfg.get("dataset")
+    if top is not None:  # dataset=DIR, the name every stage reads the folder by; data.dataset is where it lives
+        if not OmegaConf.is_missing(cfg.data, "dataset") and str(cfg.data.dataset) != str(top):
+            raise ConfigError(f"ccot train: dataset={top!r} and data.dataset={cfg.data.dataset!r} disagree; set one")
+        OmegaConf.update(cfg, "data.dataset", top)
+        OmegaConf.update(cfg, "dataset", None)  # one place, so a resumed run's config compares equal
     if OmegaConf.is_missing(cfg.data, "dataset"):
-        raise ConfigError("data.dataset is required: the folder with train.jsonl from `ccot build` (data.dataset=DIR)")
+        raise ConfigError("dataset is required: the folder with train.jsonl from `ccot build` (dataset=DIR)")
     if OmegaConf.is_missing(cfg, "out_dir"):
         raise ConfigError("out_dir is required (out_dir=DIR)")
     checked = validate_config(cfg, TrainConfig)
@@ -167,7 +173,7 @@ def validate(cfg: DictConfig) -> tuple[Path, Path, str | None, dict[str, Any] | 
         raise ConfigError(f"model.min_pixels={checked.model.min_pixels} exceeds model.max_pixels={checked.model.max_pixels}")
     dataset = Path(checked.data.dataset).expanduser()
     if not (dataset / "train.jsonl").is_file():
-        raise ConfigError(f"data.dataset={dataset} has no train.jsonl (build one with `ccot build ... out_dir={dataset}`)")
+        raise ConfigError(f"dataset={dataset} has no train.jsonl (build one with `ccot build ... dataset={dataset}`)")
     if checked.train.eval_every_steps is not None and not (dataset / "val.jsonl").is_file():
         raise ConfigError(f"train.eval_every_steps={checked.train.eval_every_steps} but {dataset} has no val.jsonl; "
                           "set train.eval_every_steps=null or build a val split")
@@ -539,7 +545,7 @@ def _model_path(cfg: DictConfig, dataset_dir: Path, state) -> str:
 def run(cfg: DictConfig) -> int:
     """LoRA fine-tuning of Qwen2.5-VL on C-CoT records.
 
-    ``ccot train data.dataset=DIR out_dir=OUT [experiment=ccot_full|wo_cot|wo_cf|wo_meta]
+    ``ccot train dataset=DIR out_dir=OUT [experiment=ccot_full|wo_cot|wo_cf|wo_meta]
     [model=qwen2_5_vl_7b] [train=tiny lora=tiny] [resume=true|overwrite=true]``; multi-GPU:
     ``accelerate launch --config_file src/ccot/configs/accelerate/ddp_4gpu.yaml -m ccot.cli train ...``.
     Writes the adapter, processor, config.yaml, preflight.json, train_log.jsonl, loss.png and

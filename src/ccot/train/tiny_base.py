@@ -220,7 +220,7 @@ def run(cfg: DictConfig) -> int:
     With ``dataset`` (a ``ccot build`` folder) the language model is pre-trained on its train
     split's text and cached by the data's hash under ``model.cache_dir`` (or written to
     ``out_dir``); without it, ``out_dir`` gets a random tiny model. ``ccot train model=tiny
-    data.dataset=DIR`` builds the same pre-trained base on the fly.
+    dataset=DIR`` builds the same pre-trained base on the fly.
     """
     checked = validate_config(cfg, MakeTinyModelConfig)
     settings_of(cfg.model)

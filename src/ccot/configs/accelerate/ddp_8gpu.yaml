@@ -1,6 +1,6 @@
 # Multi-GPU DDP on one node, 8 GPUs, bf16 (per-GPU memory: see docs/training.md).
 #   accelerate launch --config_file src/ccot/configs/accelerate/ddp_8gpu.yaml -m ccot.cli train experiment=ccot_full \
-#     data.dataset=outputs/dataset out_dir=outputs/train/ccot_full
+#     dataset=outputs/dataset out_dir=outputs/train/ccot_full
 compute_environment: LOCAL_MACHINE
 distributed_type: MULTI_GPU
 downcast_bf16: 'no'

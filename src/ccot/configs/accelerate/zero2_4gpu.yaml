@@ -1,7 +1,7 @@
 # DeepSpeed ZeRO-2 on one node, 4 GPUs, bf16. Batch size, accumulation and clipping come from
 # the ccot train config ("auto" in ds_zero2.json). Run from the repository root (relative path).
 #   accelerate launch --config_file src/ccot/configs/accelerate/zero2_4gpu.yaml -m ccot.cli train experiment=ccot_full \
-#     data.dataset=outputs/dataset out_dir=outputs/train/ccot_full
+#     dataset=outputs/dataset out_dir=outputs/train/ccot_full
 # For 8 GPUs: --num_processes 8 on the command line.
 compute_environment: LOCAL_MACHINE
 distributed_type: DEEPSPEED

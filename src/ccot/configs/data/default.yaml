@@ -1,5 +1,5 @@
 # Training data: a `ccot build` output folder (train.jsonl, val.jsonl; docs/records.md).
-dataset: ???                    # required: data.dataset=DIR
+dataset: ???                    # required: dataset=DIR (or data.dataset=DIR)
 variant: full                   # full | wo_cot | wo_cf | wo_meta (the paper's Table 2 rows)
 min_pixels: ${model.min_pixels} # image budget per image (pixels), the model's default
 max_pixels: ${model.max_pixels}
