@@ -67,7 +67,7 @@ def test_out_dir_policy(ccot_dataset, tmp_path):
         validate(compose("train", [*base, "overwrite=true"]))
     (out / "config.yaml").write_text("seed: 0\n")
     validate(compose("train", [*base, "overwrite=true"]))  # a previous ccot run may be replaced
-    with pytest.raises(ConfigError, match="data.dataset"):
+    with pytest.raises(ConfigError, match="dataset is required"):
         validate(compose("train", [f"out_dir={tmp_path / 'other'}"]))
     with pytest.raises(ConfigError, match="warmup_ratio"):
         validate(compose("train", [f"data.dataset={ccot_dataset}", f"out_dir={tmp_path / 'o3'}", "train.warmup_ratio=3"]))
