@@ -40,6 +40,21 @@ def fixtures_dir() -> Path:
     return FIXTURES
 
 
+def with_image_files(records: list[dict], folder: Path, size: tuple[int, int] = (64, 36)) -> list[dict]:
+    """Write a real JPEG for every image path of ``records`` under ``folder`` and point the records at them."""
+    from PIL import Image
+
+    for rec in records:
+        for m in rec["messages"]:
+            for it in m["content"]:
+                if it.get("type") == "image":
+                    p = folder / it["image"]
+                    p.parent.mkdir(parents=True, exist_ok=True)
+                    Image.new("RGB", size, (120, 130, 140)).save(p)
+                    it["image"] = str(p)
+    return records
+
+
 def write_dataset(folder: Path, records: list[dict], train: list[dict] | None = None) -> Path:
     """A ``ccot build``-like folder: val.jsonl, train.jsonl and the fixtures' manifest.json."""
     folder.mkdir(parents=True, exist_ok=True)

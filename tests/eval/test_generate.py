@@ -46,21 +46,13 @@ def tiny_model_dir(tiny_model):
 
 
 def test_generation_smoke_on_tiny_model(tiny_model_dir, records, tmp_path, monkeypatch):
-    from PIL import Image
+    from tests.eval.conftest import with_image_files
 
     from ccot.eval import generate as G
     from ccot.eval.io import read_generations
     from ccot.eval.score import score_generations
 
-    recs = records[:2]
-    for rec in recs:  # real image files for the record's paths
-        for m in rec["messages"]:
-            for it in m["content"]:
-                if it.get("type") == "image":
-                    p = tmp_path / "img" / it["image"]
-                    p.parent.mkdir(parents=True, exist_ok=True)
-                    Image.new("RGB", (64, 48), (120, 130, 140)).save(p)
-                    it["image"] = str(p)
+    recs = with_image_files(records[:2], tmp_path / "img", size=(64, 48))  # real image files for the record's paths
     out = tmp_path / "gen" / "generations.jsonl"
     gens = G.generate_hf(recs, out, model=str(tiny_model_dir), batch_size=2, max_new_tokens=6, device="cpu", dtype="fp32")
     assert set(gens) == {r["id"] for r in recs} and all(isinstance(t, str) for t in gens.values())

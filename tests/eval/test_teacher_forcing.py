@@ -24,22 +24,13 @@ def test_prefixes_are_the_true_answer_up_to_each_stage(by_name):
 
 
 def test_teacher_forcing_run_on_the_tiny_model(tiny_model, records, tmp_path, capsys):
-    from PIL import Image
-    from tests.eval.conftest import write_dataset
+    from tests.eval.conftest import with_image_files, write_dataset
 
     from ccot.config import compose
     from ccot.eval.evaluate import run
     from ccot.eval.io import read_generations
 
-    recs = records[:2]
-    for rec in recs:  # real image files for the record's paths
-        for m in rec["messages"]:
-            for it in m["content"]:
-                if it.get("type") == "image":
-                    p = tmp_path / "img" / it["image"]
-                    p.parent.mkdir(parents=True, exist_ok=True)
-                    Image.new("RGB", (64, 36), (120, 130, 140)).save(p)
-                    it["image"] = str(p)
+    recs = with_image_files(records[:2], tmp_path / "img")  # real image files for the record's paths
     data = write_dataset(tmp_path / "data", recs)
     out = tmp_path / "eval"
     cfg = compose("eval", [f"dataset={data}", f"model_path={tiny_model}", f"out_dir={out}", "teacher_forcing=true",
