@@ -161,25 +161,12 @@ class SafetyRecord(PlanActors):
 
 
 def prepare_safety(record: Mapping[str, Any], cfg: SafetyConfig) -> SafetyRecord:
-    """The contact-test inputs of a record (built by ``labeller=rollout``,
-    :func:`ccot.labels.rollout.record_plan_actors`) and the scores' references.
-
-    One lean pass over the record's actors (:func:`_prepare_safety_fast`, the scorer's hot path);
-    a record it cannot read goes through the reference path, :func:`prepare_safety_reference`,
-    which gives the same result or raises its error.
+    """The contact-test inputs of a record (built by ``labeller=rollout``), read by the labeller's own
+    :func:`ccot.labels.rollout.record_plan_actors`, and the scores' references.
 
     Raises:
         KeyError: the record lacks the rollout blocks (an older ccot or ``labeller=cv_ttc``).
     """
-    try:
-        return _prepare_safety_fast(record, cfg)
-    except Exception:  # noqa: BLE001 - the reference path raises the error the caller reports
-        return prepare_safety_reference(record, cfg)
-
-
-def prepare_safety_reference(record: Mapping[str, Any], cfg: SafetyConfig) -> SafetyRecord:
-    """:func:`prepare_safety` through the labeller's own :func:`ccot.labels.rollout.record_plan_actors`
-    (the reference the fast path is tested against)."""
     labels = record["labels"]
     base = record_plan_actors(labels)
     counted = [a for a in labels["actors_future"] if a.get("counted", True)]
@@ -203,53 +190,6 @@ def _reference_impact(leaf: Mapping[str, Any]) -> tuple[int, float]:
     ref_step = int(round(float(leaf["min_ttc_s"]) / DT_S)) - 1
     roll = np.concatenate([np.zeros((1, 3)), np.asarray(leaf["rollout"], dtype=np.float64)])
     return ref_step, float(np.hypot(*(roll[ref_step + 1, :2] - roll[ref_step, :2])) / DT_S)
-
-
-_NAN4 = [math.nan] * 4
-
-
-def _prepare_safety_fast(record: Mapping[str, Any], cfg: SafetyConfig) -> SafetyRecord:
-    """:func:`prepare_safety_reference` in one pass over the counted actors (same arrays, bit for bit;
-    tests/eval/test_safety.py compares the two). Raises on anything unusual: the caller then takes
-    the reference path."""
-    labels = record["labels"]
-    safety = labels["safety"]
-    if safety["mode"] != "rollout":
-        raise KeyError("not labeller=rollout")
-    counted = [a for a in labels["actors_future"] if a.get("counted", True)]
-    n = len(counted)
-    actors = np.empty((n, K + 1, 3))
-    speed = np.full((n, K + 1), np.nan)
-    follower = np.zeros(n, dtype=bool)
-    static = np.zeros(n, dtype=bool)
-    agent = np.zeros(n, dtype=bool)
-    if n:
-        actors[:, 1:] = nested_floats([a["rollout"] for a in counted], (n, K, 3))
-        state = np.array([a.get("state_t") or _NAN4 for a in counted], dtype=np.float64).reshape(n, 4)
-        actors[:, 0] = state[:, :3]
-        speed[:, 0] = state[:, 3]
-        for j, a in enumerate(counted):
-            if a.get("follower"):
-                speed[j] = a["speeds"]
-                follower[j] = True
-            if a.get("is_static"):
-                static[j] = True
-            elif a.get("category") in AGENT_CLASSES:
-                agent[j] = True
-        sizes = np.array([a["size_m"][:2] for a in counted], dtype=np.float64).reshape(n, 2)
-    else:
-        sizes = np.zeros((0, 2))
-    expert = np.zeros((K + 1, 2))
-    expert[1:] = nested_floats(labels["expert_rollout"], (K, 3))[:, :2]
-    ref = tuple(cfg.reference_leaf)
-    leaf = next(lf for lf in labels["leaves"] if (lf["short"], lf["long"]) == ref)
-    ref_step, ref_speed = _reference_impact(leaf)
-    return SafetyRecord(
-        ego_size=np.asarray(labels["ego_size_m"][:2], dtype=np.float64), margin_m=float(safety["margin_m"]),
-        reactive=safety.get("reactive") == "idm", actors=actors, actor_speed=speed, sizes=sizes, follower=follower,
-        v0=float(labels["ego_speed_mps"] or 0.0), static=static, agent=agent,
-        ids=np.array([int(a["id"]) for a in counted], dtype=np.int64), expert_path=expert,
-        accident=bool(record.get("collision_scene")), ref_contact_step=ref_step, ref_impact_speed=ref_speed)
 
 
 # ----------------------------------------------------------------------------------------------

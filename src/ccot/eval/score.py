@@ -21,7 +21,6 @@ import gc
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
-from itertools import chain
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +43,7 @@ from ccot.eval.parse import (
     parse_object,
 )
 from ccot.eval.protocol import MetricsConfig, metric_config_hash, protocol_card, resolve_metrics
-from ccot.eval.safety import SCORE_KEYS, SafetyRecord, prepare_safety, prepare_safety_reference, safety_scores
+from ccot.eval.safety import SCORE_KEYS, SafetyRecord, prepare_safety, safety_scores
 from ccot.idm import IDMParams
 from ccot.labels.rollout import FollowerRule, nested_floats
 
@@ -110,87 +109,6 @@ class PreparedRecord:
 def prepare_record(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRecord:
     """Truth, trajectories and actor boxes of one record.
 
-    One lean pass over the record's actors; a record it cannot read goes through
-    :func:`prepare_record_reference`, which gives the same result or raises its error (the same
-    numbers bit for bit: tests/eval/test_score.py compares the two).
-
-    Raises:
-        KeyError, TypeError, ValueError: the record is malformed (the caller turns it into a
-            ``score_error`` row).
-    """
-    try:
-        return _prepare_record_fast(record, cfg)
-    except Exception:  # noqa: BLE001 - the reference path raises the error the caller reports
-        return prepare_record_reference(record, cfg)
-
-
-_TIMES_CACHE: dict[tuple[float, ...], np.ndarray] = {}
-
-
-def _waypoint_times(values: Any) -> np.ndarray:
-    """``labels.waypoint_times_s`` as a (6,) array, shared between records with the same times (read only)."""
-    key = tuple(values)
-    if not all(type(v) is float and v > 0 for v in key):  # no -0.0 / int / bool aliasing in the cache key
-        return np.asarray(values, dtype=np.float64)
-    arr = _TIMES_CACHE.get(key)
-    if arr is None:
-        arr = np.asarray(values, dtype=np.float64)
-        arr.flags.writeable = False
-        if len(_TIMES_CACHE) < 64:
-            _TIMES_CACHE[key] = arr
-    return arr
-
-
-def _prepare_record_fast(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRecord:
-    labels = record["labels"]
-    truth = truth_fields(record)
-    tt = truth.fields.get(TRAJECTORY)
-    ef = labels.get("expert_future")
-    times = _waypoint_times(labels.get("waypoint_times_s") or WAYPOINT_TIMES_S)
-    if times.shape != (NUM_WAYPOINTS,):
-        raise ValueError("waypoint times")
-    c = cfg.collision
-    if c.ego_size_m is not None:
-        ego_lw = np.asarray(c.ego_size_m, dtype=np.float64)
-    else:
-        ego_lw = np.asarray((labels.get("ego_size_m") or c.default_ego_size_m)[:2], dtype=np.float64)
-    actors = labels.get("actors_future") or []
-    classes = c.vehicle_classes if c.classes == "vehicles" else None
-    if c.include_static:
-        counted = actors if classes is None else [a for a in actors if a.get("category") in classes]
-    else:
-        counted = [a for a in actors if (classes is None or a.get("category") in classes) and not a.get("is_static")]
-    n = len(counted)
-    boxes = np.empty((n, NUM_WAYPOINTS, 5))
-    if n:
-        boxes[..., :3] = nested_floats([a["poses"] for a in counted], (n, NUM_WAYPOINTS, 3))
-        boxes[..., 3:] = np.array([a["size_m"][:2] for a in counted], dtype=np.float64)[:, None, :]
-    n_ex = sum(map(bool, chain.from_iterable(a.get("extrapolated") or () for a in counted)))
-    meta = {
-        "id": record["id"], "scenario": record.get("scenario"), "scenario_type": record.get("scenario_type"),
-        "frame": record.get("frame"), "collision_scene": bool(record.get("collision_scene")),
-        "subset": "negative" if record.get("collision_scene") else "positive",
-        "target_source": labels.get("target_source"), "time_to_impact_s": labels.get("time_to_impact_s"),
-    }
-    safety, safety_error = None, None
-    if cfg.safety.enabled:
-        try:
-            safety = prepare_safety(record, cfg.safety)
-        except (KeyError, TypeError, ValueError, StopIteration) as exc:
-            safety_error = f"{type(exc).__name__}: {exc}"
-    return PreparedRecord(
-        meta=meta, truth=truth,
-        truth_traj=None if tt is None else np.array(tt, dtype=np.float64),
-        expert_traj=None if ef is None else np.asarray(ef, dtype=np.float64).reshape(NUM_WAYPOINTS, 2),
-        times=times, ego_lw=ego_lw, actor_boxes=boxes, actor_ids=[a.get("id") for a in counted], n_extrapolated=n_ex,
-        full_future=int(labels.get("future_steps_extrapolated") or 0) == 0, safety=safety, safety_error=safety_error,
-        truth_list=None if tt is None else [list(q) for q in tt])
-
-
-def prepare_record_reference(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRecord:
-    """:func:`prepare_record` written plainly, one step per field (the reference the fast path is
-    tested against).
-
     Raises:
         KeyError, TypeError, ValueError: the record is malformed (the caller turns it into a
             ``score_error`` row).
@@ -227,7 +145,7 @@ def prepare_record_reference(record: Mapping[str, Any], cfg: MetricsConfig) -> P
     safety, safety_error = None, None
     if cfg.safety.enabled:
         try:
-            safety = prepare_safety_reference(record, cfg.safety)
+            safety = prepare_safety(record, cfg.safety)
         except (KeyError, TypeError, ValueError, StopIteration) as exc:
             safety_error = f"{type(exc).__name__}: {exc}"
     del target
