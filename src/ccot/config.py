@@ -119,6 +119,15 @@ def apply_deprecated_aliases(cfg: DictConfig, aliases: dict[str, str], command: 
     Raises:
         ConfigError: both the old and the new key are set to different values.
     """
+    return apply_aliases(cfg, aliases, command, deprecated=True)
+
+
+def apply_aliases(cfg: DictConfig, aliases: dict[str, str], command: str, deprecated: bool = False) -> DictConfig:
+    """Move each alias's value to the key it stands for (:func:`apply_deprecated_aliases` also warns).
+
+    Raises:
+        ConfigError: the alias and the key are set to different values.
+    """
     import warnings
 
     for old, new in aliases.items():
@@ -127,9 +136,11 @@ def apply_deprecated_aliases(cfg: DictConfig, aliases: dict[str, str], command: 
             continue
         current = OmegaConf.select(cfg, new, default=None, throw_on_missing=False)
         if current is not None and not OmegaConf.is_missing(cfg, new) and current != value:
-            raise ConfigError(f"{command}: {old}={value!r} (deprecated) and {new}={current!r} disagree; set only {new}=")
-        warnings.warn(f"ccot {command}: {old}= is deprecated and will be removed after ccot 0.2; use {new}=",
-                      FutureWarning, stacklevel=2)
+            said = " (deprecated)" if deprecated else ""
+            raise ConfigError(f"{command}: {old}={value!r}{said} and {new}={current!r} disagree; set only {new}=")
+        if deprecated:
+            warnings.warn(f"ccot {command}: {old}= is deprecated and will be removed after ccot 0.2; use {new}=",
+                          FutureWarning, stacklevel=3)
         OmegaConf.update(cfg, new, value, force_add=True)
         OmegaConf.update(cfg, old, None, force_add=True)
     return cfg

@@ -156,13 +156,23 @@ def iter_scenarios(
         ConfigError: ``for_windows`` and the source's agent does not move.
     """
     source = _as_source(source)
-    if for_windows and not source.moves:
-        raise ConfigError(f"agent {source.agent!r} is the fixed sensor rig at the junction: it has no ego motion, so "
-                          f"it yields no driving windows; use vehicle agents ({', '.join(VEHICLE_AGENTS)}). "
-                          f"`ccot scan data_root=... loader.agent={source.agent}` reads its view")
+    if for_windows:
+        require_ego_motion(source)
     if source.agent not in report.agents:
         report.agents.append(source.agent)
     return _iter_scenarios(refs, source, report, progress, desc)
+
+
+def require_ego_motion(source: DataSource) -> None:
+    """Refuse a viewing agent without ego motion (a fixed sensor rig): it yields no driving windows.
+
+    Raises:
+        ConfigError: naming the agent and the vehicle agents to use instead.
+    """
+    if not source.moves:
+        raise ConfigError(f"agent {source.agent!r} is the fixed sensor rig at the junction: it has no ego motion, so "
+                          f"it yields no driving windows; use vehicle agents ({', '.join(VEHICLE_AGENTS)}). "
+                          f"`ccot scan data_root=... loader.agent={source.agent}` reads its view")
 
 
 def _iter_scenarios(refs: list[ScenarioRef], source: DataSource, report: ScanReport, progress: bool,

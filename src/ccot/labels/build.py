@@ -23,7 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from ccot import __version__
 from ccot.config import ConfigError, apply_deprecated_aliases, config_hash, to_container, validate_config
-from ccot.data.scan import ScanReport, iter_scenarios
+from ccot.data.scan import ScanReport, iter_scenarios, require_ego_motion
 from ccot.data.source import DataSource, make_source
 from ccot.data.types import Scenario, ScenarioRef
 from ccot.jsonl import dumps_line
@@ -358,8 +358,9 @@ def build_dataset(cfg: DictConfig, progress: bool | None = None) -> dict[str, An
         refs = sources[0].discover(data_root)
         splits = assign_splits(refs, bc.split)
         scan = ScanReport(data_root)
-        for src in sources:  # refuses a fixed rig before any worker starts
-            iter_scenarios([], src, scan)
+        for src in sources:  # before any worker starts; the report lists the agents in config order
+            require_ego_motion(src)
+            scan.agents.append(src.agent)
         counts = BuildCounts()
         records: dict[str, list[dict[str, Any]]] = defaultdict(list)
         timing: Counter = Counter()

@@ -39,7 +39,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator
 
-from ccot.config import ConfigError, config_hash, to_container, validate_config
+from ccot.config import ConfigError, apply_aliases, config_hash, to_container, validate_config
 
 log = logging.getLogger(__name__)
 
@@ -158,12 +158,9 @@ def validate(cfg: DictConfig) -> tuple[Path, Path, str | None, dict[str, Any] | 
         ConfigError: missing or mistyped keys (e.g. ``overwrite=no``), missing dataset, a non-empty
             ``out_dir`` without ``resume=true`` / ``overwrite=true``, or no readable checkpoint.
     """
-    top = cfg.get("dataset")
-    if top is not None:  # dataset=DIR, the name every stage reads the folder by; data.dataset is where it lives
-        if not OmegaConf.is_missing(cfg.data, "dataset") and str(cfg.data.dataset) != str(top):
-            raise ConfigError(f"ccot train: dataset={top!r} and data.dataset={cfg.data.dataset!r} disagree; set one")
-        OmegaConf.update(cfg, "data.dataset", top)
-        OmegaConf.update(cfg, "dataset", None)  # one place, so a resumed run's config compares equal
+    # dataset=DIR, the name every stage reads the folder by, lives at data.dataset (one place, so a
+    # resumed run's config compares equal whichever spelling was used).
+    apply_aliases(cfg, {"dataset": "data.dataset"}, "ccot train")
     if OmegaConf.is_missing(cfg.data, "dataset"):
         raise ConfigError("dataset is required: the folder with train.jsonl from `ccot build` (dataset=DIR)")
     if OmegaConf.is_missing(cfg, "out_dir"):
