@@ -259,6 +259,20 @@ def _first_touch(a0: FloatArray, a1: FloatArray, b0: FloatArray, b1: FloatArray)
     return np.where(np.isfinite(best), best, np.nan)
 
 
+def xy_bounds(poses: FloatArray, skip_nan: bool = False, never: float = np.nan) -> tuple[FloatArray, FloatArray]:
+    """(N, 2) lowest and highest x, y of each row of (N, T, >=2) poses over its T steps: a NaN
+    propagates, or with ``skip_nan`` is skipped (a row never seen gives -``never`` / +``never``).
+    The steps are moved to the last axis first: numpy reduces a contiguous last axis many times faster."""
+    xy = np.ascontiguousarray(np.moveaxis(np.asarray(poses, dtype=np.float64)[..., :2], -2, -1))  # (N, 2, T)
+    if not skip_nan:
+        return xy.min(axis=-1), xy.max(axis=-1)
+    lo, hi = np.fmin.reduce(xy, axis=-1), np.fmax.reduce(xy, axis=-1)
+    if not np.isnan(never):
+        unseen = np.isnan(lo)
+        lo[unseen], hi[unseen] = never, -never
+    return lo, hi
+
+
 def swept_contacts(box_a: FloatArray, box_b: FloatArray) -> tuple[npt.NDArray[np.bool_], FloatArray]:
     """Continuous contact of oriented boxes moving between their poses at successive steps.
 

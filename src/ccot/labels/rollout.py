@@ -46,7 +46,14 @@ from pydantic.dataclasses import dataclass as pydantic_dataclass
 
 from ccot.config import STRICT_CONFIG
 from ccot.constants import DT_S, ROLLOUT_STEPS
-from ccot.geometry import follow_paths, project_onto_paths, searchsorted_rows, swept_contacts, wrap_angle
+from ccot.geometry import (
+    follow_paths,
+    project_onto_paths,
+    searchsorted_rows,
+    swept_contacts,
+    wrap_angle,
+    xy_bounds,
+)
 from ccot.idm import IDMParams, follow_leaders
 
 FloatArray = npt.NDArray[np.float64]
@@ -245,7 +252,7 @@ def judge_plans(plans: Sequence[PlanActors], pose: FloatArray, speed: FloatArray
     margin = np.array([p.margin_m for p in plans], dtype=np.float64)
     ego_boxes = np.concatenate([ego_r, np.broadcast_to((ego_size + 2.0 * margin[:, None])[:, None], (s_count, k, 2))], -1)
     v_ego = step_speeds(ego_r, np.zeros((s_count, 3)))
-    lo, hi = ego_full[..., :2].min(axis=1), ego_full[..., :2].max(axis=1)  # a sweep stays inside its poses' box
+    lo, hi = xy_bounds(ego_full)  # a sweep stays inside its poses' box
     reach = np.hypot(ego_boxes[:, 0, 3], ego_boxes[:, 0, 4]) / 2 + v_ego.max(axis=1, initial=0.0) * lookahead_s
     counts = np.array([p.sizes.shape[0] for p in plans], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
@@ -261,10 +268,9 @@ def judge_plans(plans: Sequence[PlanActors], pose: FloatArray, speed: FloatArray
         src = np.concatenate([uniq_off[blocks[id(p)]] + np.arange(p.sizes.shape[0]) for p in plans])
         sizes_all = flat["sizes"][src]
         m = reach[rec_of] + np.hypot(sizes_all[:, 0], sizes_all[:, 1]) / 2
-        xy_u = np.round(flat["actors"][..., :2], rnd)  # the state at t and the log replay the contact test sees
-        seen = ~np.isnan(xy_u)
-        x_lo_u, y_lo_u = np.where(seen, xy_u, np.inf).min(axis=1).T  # an actor never seen: inf, never near
-        x_hi_u, y_hi_u = np.where(seen, xy_u, -np.inf).max(axis=1).T
+        # the state at t and the log replay the contact test sees; an actor never seen: inf, never near
+        lo_u, hi_u = xy_bounds(np.round(flat["actors"][..., :2], rnd), skip_nan=True, never=np.inf)
+        (x_lo_u, y_lo_u), (x_hi_u, y_hi_u) = lo_u.T, hi_u.T
         x_lo, y_lo, x_hi, y_hi = x_lo_u[src], y_lo_u[src], x_hi_u[src], y_hi_u[src]
         near = ((x_hi >= lo[rec_of, 0] - m) & (x_lo <= hi[rec_of, 0] + m)
                 & (y_hi >= lo[rec_of, 1] - m) & (y_lo <= hi[rec_of, 1] + m))

@@ -44,7 +44,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ccot.constants import NUM_WAYPOINTS, ROLLOUT_STEPS
-from ccot.geometry import swept_contacts
+from ccot.geometry import swept_contacts, xy_bounds
 from ccot.labels.rollout import ROUND_DECIMALS, PlanActors, nested_floats, record_plan_actors
 from ccot.labels.schema import LEAF_ORDER
 from ccot.labels.tree import distance_profiles, profile_distances
@@ -163,8 +163,8 @@ def _recheck_chunk(chunk: Sequence[ConsistencyRecord]) -> None:
     # leaves from the origin (a sweep between poses stays inside their bounding box); the continuous
     # test then runs on its pairs with the 9 leaves (its own swept-circle pre-test per step first).
     e_all = ego.reshape(len(chunk), -1, 3)
-    u_lo, u_hi = e_all.min(axis=1)[:, :2], e_all.max(axis=1)[:, :2]  # (R, 2)
-    a_lo, a_hi = np.fmin.reduce(logs, axis=1)[:, :2], np.fmax.reduce(logs, axis=1)[:, :2]  # (A, 2), NaN: never seen
+    u_lo, u_hi = xy_bounds(e_all)  # (R, 2)
+    a_lo, a_hi = xy_bounds(logs, skip_nan=True)  # (A, 2), NaN: never seen
     reach = (np.hypot(grown[:, 0], grown[:, 1])[rec_of_actor] + np.hypot(sizes[:, 0], sizes[:, 1])) / 2  # (A,)
     is_follower = np.concatenate([c.actors.follower for c in chunk]) & np.repeat([c.actors.reactive for c in chunk], counts)
     with np.errstate(invalid="ignore"):  # NaN compares False: an actor never seen is not near
