@@ -96,13 +96,13 @@ class ConsistencyRecord:
     """What a record contributes to the consistency figures (everything independent of the answer)."""
 
     leaf_waypoints: FloatArray  # (9, 6, 2) labels.leaves[].waypoints in LEAF_ORDER, ego frame at t
-    leaf_profiles: FloatArray  # (9, 6) their distance profiles (ccot.labels.tree.distance_profiles)
     leaf_safe_label: BoolArray  # (9,) labels.leaves[].safe
     leaf_rollouts: FloatArray  # (9, K, 3) labels.leaves[].rollout (steps t+0.1 ... t+3 s)
     reactive_at: npt.NDArray[np.int64]  # (M, 2) (leaf, actor index) of each recorded follower reaction
     reactive_poses: FloatArray  # (M, K, 3) labels.leaves[].reactive[].rollout: the follower under that leaf
     actors: PlanActors  # the record's counted actors, ego box and margin (ccot.labels.rollout.record_plan_actors)
     leaf_safe: BoolArray | None = None  # (9,) the contact test's verdict on each leaf (recheck_leaves)
+    leaf_profiles: FloatArray | None = None  # (9, 6) the leaves' distance profiles (fill_leaf_profiles)
 
 
 def prepare_consistency(record: Mapping[str, Any], actors: PlanActors | None = None) -> ConsistencyRecord:
@@ -122,13 +122,22 @@ def prepare_consistency(record: Mapping[str, Any], actors: PlanActors | None = N
     wp = nested_floats([lf["waypoints"] for lf in leaves], (N_LEAVES, NUM_WAYPOINTS, 2))
     roll = nested_floats([lf["rollout"] for lf in leaves], (N_LEAVES, ROLLOUT_STEPS, 3))
     plan_actors = actors if actors is not None else record_plan_actors(labels)
-    col = {int(a["id"]): n for n, a in enumerate(a for a in labels["actors_future"] if a.get("counted", True))}
+    ids = getattr(plan_actors, "ids", None)  # a SafetyRecord read the same ids from the same actors already
+    col = ({i: n for n, i in enumerate(ids.tolist())} if ids is not None else
+           {int(a["id"]): n for n, a in enumerate(a for a in labels["actors_future"] if a.get("counted", True))})
     moved = [(j, col[int(f["id"])], f["rollout"]) for j, lf in enumerate(leaves) for f in (lf.get("reactive") or [])
              if int(f["id"]) in col]
     at = np.array([m[:2] for m in moved], dtype=np.int64).reshape(-1, 2)
     poses = nested_floats([m[2] for m in moved], (len(moved), ROLLOUT_STEPS, 3)) if moved else np.zeros((0, ROLLOUT_STEPS, 3))
-    return ConsistencyRecord(wp, distance_profiles(wp), np.array([bool(lf["safe"]) for lf in leaves]), roll, at, poses,
-                             plan_actors)
+    return ConsistencyRecord(wp, np.array([bool(lf["safe"]) for lf in leaves]), roll, at, poses, plan_actors)
+
+
+def fill_leaf_profiles(records: Sequence[ConsistencyRecord]) -> None:
+    """Fill each record's ``leaf_profiles`` (:func:`ccot.labels.tree.distance_profiles` of its leaves), all at once."""
+    todo = list({id(c): c for c in records if c.leaf_profiles is None}.values())
+    if todo:
+        for c, prof in zip(todo, distance_profiles(np.stack([c.leaf_waypoints for c in todo])), strict=True):
+            c.leaf_profiles = prof
 
 
 def recheck_leaves(records: Sequence[ConsistencyRecord]) -> None:
@@ -221,6 +230,7 @@ def sample_consistency(rows: Sequence[dict[str, Any]], crecs: Sequence[Consisten
     ok = [i for i, c in enumerate(crecs) if c is not None]
     if not ok or not keys:
         return out
+    fill_leaf_profiles([crecs[i] for i in ok])
     leaf_prof = np.stack([crecs[i].leaf_profiles for i in ok])  # (M, 9, 6)
     parsed = np.array([preds[i] is not None for i in ok])
     wp = np.stack([preds[i] if preds[i] is not None else np.zeros((NUM_WAYPOINTS, 2)) for i in ok])

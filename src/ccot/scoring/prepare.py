@@ -86,7 +86,7 @@ def prepare_record(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRec
     if counted:
         boxes[..., :3] = nested_floats([a["poses"] for a in counted], (len(counted), NUM_WAYPOINTS, 3))
         boxes[..., 3:] = np.array([a["size_m"][:2] for a in counted], dtype=np.float64)[:, None, :]
-    n_ex = int(sum(sum(bool(e) for e in (a.get("extrapolated") or [])) for a in counted))
+    n_ex = int(sum([sum(map(bool, a.get("extrapolated") or ())) for a in counted]))
     tti = labels.get("time_to_impact_s")
     meta = {
         "id": record["id"], "scenario": record.get("scenario"), "scenario_type": record.get("scenario_type"),
@@ -140,4 +140,5 @@ def prepare_records(records: Sequence[Mapping[str, Any]], cfg: Any = None) -> li
             out.append(prepare_record(rec, mcfg))
         except Exception as exc:  # noqa: BLE001 - one broken record must not stop the run; it is counted
             out.append(f"{type(exc).__name__}: {exc}"[:500])
+    C.fill_leaf_profiles([p.consistency for p in out if not isinstance(p, str) and p.consistency is not None])
     return out
