@@ -79,7 +79,8 @@ def prepare_record(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRec
     else:
         ego_lw = np.asarray((labels.get("ego_size_m") or c.default_ego_size_m)[:2], dtype=np.float64)
     actors = labels.get("actors_future") or []
-    keep = M.counted_mask([a.get("category") for a in actors], [bool(a.get("is_static")) for a in actors], c.classes,
+    keep = M.counted_mask([a.get("category") for a in actors],  # is_static read only where it counts
+                          [bool(a.get("is_static")) for a in actors] if not c.include_static else (), c.classes,
                           c.vehicle_classes, c.include_static)
     counted = [a for a, k in zip(actors, keep, strict=True) if k]
     boxes = np.full((len(counted), NUM_WAYPOINTS, 5), np.nan)

@@ -232,12 +232,11 @@ def _numeric(rows: list[dict[str, Any]], preps: list[PreparedRecord], preds: lis
         err_l = err.tolist()
         val_l = {k: v.tolist() for k, v in vals.items()}
         arrays.update({k: np.where(has, v, np.nan) for k, v in vals.items()})
-        for i, row in enumerate(rows):
-            if not has[i]:
-                continue
-            row[f"{prefix}_per_waypoint"] = err_l[i]
-            for key, v in val_l.items():
-                row[key] = v[i]
+        per_waypoint, keys = f"{prefix}_per_waypoint", list(val_l)
+        for row, has_ref, e, *v in zip(rows, has.tolist(), err_l, *val_l.values(), strict=True):
+            if has_ref:
+                row[per_waypoint] = e
+                row.update(zip(keys, v, strict=True))
     # Waypoint collisions, every sample x step x actor at once.
     c = cfg.collision
     n_max = max((p.actor_boxes.shape[0] for p in preps), default=0)
@@ -274,7 +273,8 @@ def _numeric(rows: list[dict[str, Any]], preps: list[PreparedRecord], preds: lis
     hit_ids: dict[int, list[list[Any]]] = {}
     for i, n, k in zip(*(a.tolist() for a in np.nonzero(hit & parsed[:, None, None])), strict=True):
         hit_ids.setdefault(i, [[] for _ in range(NUM_WAYPOINTS)])[k].append(preps[i].actor_ids[n])
-    for i, (row, p) in enumerate(zip(rows, preps, strict=True)):
+    agg_keys = list(aggs)
+    for i, (row, p, *agg) in enumerate(zip(rows, preps, *aggs.values(), strict=True)):
         row["n_actors_counted"] = p.actor_boxes.shape[0]
         row["n_actor_poses_extrapolated"] = p.n_extrapolated
         row["full_future"] = p.full_future
@@ -282,8 +282,7 @@ def _numeric(rows: list[dict[str, Any]], preps: list[PreparedRecord], preds: lis
         if c.gt_mask != "none":
             row["coll_steps_gt_masked"] = masked_l[i]
         row["coll_actor_ids"] = hit_ids.get(i) or [[] for _ in range(NUM_WAYPOINTS)]
-        for key, v in aggs.items():
-            row[key] = v[i]
+        row.update(zip(agg_keys, agg, strict=True))
         if target_any is not None and p.truth_traj is not None:
             row["target_coll_any@3s"] = float(target_any[i])
     # Safety scores of the plans whose records carry the rollout blocks.
@@ -297,12 +296,10 @@ def _numeric(rows: list[dict[str, Any]], preps: list[PreparedRecord], preds: lis
             full = np.full(s_count, np.nan)
             full[ok] = res[key]
             arrays[key] = full
-        lists = {k: v.tolist() for k, v in res.items()}
-        for j, i in enumerate(ok):
+        keys = list(res)
+        for i, *vals in zip(ok, *(v.tolist() for v in res.values()), strict=True):
             row = rows[i]
-            for key, vals in lists.items():
-                v = vals[j]
-                row[key] = None if v != v else v  # NaN -> None (undefined)
+            row.update(zip(keys, [None if v != v else v for v in vals], strict=True))  # NaN -> None (undefined)
             if row["plan_contact_actor_id"] is not None:
                 row["plan_contact_actor_id"] = int(row["plan_contact_actor_id"])
     return arrays
