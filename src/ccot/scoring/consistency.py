@@ -193,6 +193,13 @@ def _recheck_chunk(chunk: Sequence[ConsistencyRecord]) -> None:
     if reacted:  # each recorded reaction replaces its follower's log replay in the (leaf, follower) pair
         leaf = np.concatenate([c.reactive_at[:, 0] for _, c in reacted])
         poses[np.searchsorted(cand, glob) * N_LEAVES + leaf, 1:] = np.concatenate([c.reactive_poses for _, c in reacted])
+    # The same exact pre-test per (leaf, actor) pair: the leaf's own path and the poses the actor takes under it.
+    e_lo, e_hi = xy_bounds(ego, skip_nan=True)  # (R*9, 2)
+    p_lo, p_hi = xy_bounds(poses, skip_nan=True)  # (P, 2), NaN: never seen
+    r = reach[actor][:, None]
+    with np.errstate(invalid="ignore"):
+        keep = ((p_hi >= e_lo[plan] - r) & (p_lo <= e_hi[plan] + r)).all(axis=1)
+    actor, plan, poses = actor[keep], plan[keep], poses[keep]
     ego_boxes = np.concatenate([ego[plan], np.broadcast_to(grown[rec_of_actor[actor]][:, None], (plan.size, k + 1, 2))], axis=-1)
     actor_boxes = np.concatenate([poses, np.broadcast_to(sizes[actor][:, None], (plan.size, k + 1, 2))], axis=-1)
     touched = swept_contacts(ego_boxes, actor_boxes)[0].any(axis=1)  # (P,)
