@@ -367,7 +367,8 @@ def read_canonical(obj: dict[str, Any], expected: tuple[str, ...], out: ParsedOu
                 if leaf["short"] != short or leaf["long"] != long or leaf["outcome"] not in _RISK_EXACT:
                     return False
                 fields[name] = leaf["outcome"]
-                leaf_ttc[name] = _to_float(leaf.get("min_ttc_s"))
+                ttc = leaf.get("min_ttc_s")  # a finite float as it is (x - x == 0 only for finite x), else _to_float
+                leaf_ttc[name] = ttc if type(ttc) is float and ttc - ttc == 0.0 else _to_float(ttc)
         plan = obj["action_planning"]
         if "meta.short" in expected:
             meta = plan["meta_action"]
@@ -381,8 +382,12 @@ def read_canonical(obj: dict[str, Any], expected: tuple[str, ...], out: ParsedOu
         for p in traj:
             if type(p) is not list or len(p) != 2:
                 return False
-            x, y = _number(p[0]), _number(p[1])
-            if x is None or y is None or abs(x) > max_abs_m or abs(y) > max_abs_m:
+            x, y = p
+            if type(x) is not float or type(y) is not float or x - x != 0.0 or y - y != 0.0:  # two finite floats: as they are
+                x, y = _number(x), _number(y)
+                if x is None or y is None:
+                    return False
+            if abs(x) > max_abs_m or abs(y) > max_abs_m:
                 return False
             pts.append((x, y))
         fields[TRAJECTORY] = pts
