@@ -224,7 +224,8 @@ def sample_consistency(rows: Sequence[dict[str, Any]], crecs: Sequence[Consisten
 
     Args:
         rows: the scorer's rows (their ``parse.fields``, ``meta_pred``, ``plan_contact`` / ``coll_steps`` are read).
-        crecs: each row's :class:`ConsistencyRecord` (leaf_safe filled), None where the record has no tree.
+        crecs: each row's :class:`ConsistencyRecord` (leaf_safe filled where the row states a leaf outcome),
+            None where the record has no tree.
         preds: each row's parsed trajectory (6, 2), None where unreadable.
 
     Returns:
@@ -255,7 +256,8 @@ def sample_consistency(rows: Sequence[dict[str, Any]], crecs: Sequence[Consisten
     nearest = np.argmax(in_class, axis=1)  # the first of the class in the tree order
     cls = np.where(in_stated, stated, nearest)
     claims = np.array([[f.get(name) for name in LEAF_NAMES] for f in fields], dtype=object)  # (M, 9) Safe/Unsafe/None
-    truth = np.stack([crecs[i].leaf_safe for i in ok])  # (M, 9)
+    unchecked = np.ones(N_LEAVES, dtype=bool)  # a record no answer states a leaf of is not re-checked: no claim to verify
+    truth = np.stack([crecs[i].leaf_safe if crecs[i].leaf_safe is not None else unchecked for i in ok])  # (M, 9)
     said_safe, said_unsafe = claims == "Safe", claims == "Unsafe"
     verified = ((said_safe & truth) | (said_unsafe & ~truth)).sum(axis=1) / N_LEAVES
     stated_safe = (stated >= 0) & said_safe[m_rows, np.maximum(stated, 0)]

@@ -305,12 +305,19 @@ def _numeric(rows: list[dict[str, Any]], preps: list[PreparedRecord], preds: lis
     return arrays
 
 
+_OUTCOMES = ("Safe", "Unsafe")
+
+
 def _consistency_and_reward(rows: list[dict[str, Any]], preps: list[PreparedRecord], preds: list[np.ndarray | None],
                             cfg: MetricsConfig, weights: RewardWeights) -> dict[str, np.ndarray]:
     """Each row's ``feasibility``, ``consistency`` and ``reward`` blocks (after :func:`_numeric`); the (S,)
     columns keyed ``consistency/<key>`` and ``reward/<term>`` for the summary's blocks."""
     crecs = [p.consistency for p in preps]
-    C.recheck_leaves([c for c in {id(c): c for c in crecs if c is not None and c.leaf_safe is None}.values()])
+    # Only a stated leaf outcome is checked against the contact test: records whose answers state none
+    # (an unreadable answer, a variant without leaves) are not re-checked.
+    claimed = [c for c, row in zip(crecs, rows, strict=True) if c is not None and c.leaf_safe is None
+               and any(row["parse"]["fields"].get(n) in _OUTCOMES for n in LEAF_NAMES)]
+    C.recheck_leaves(list({id(c): c for c in claimed}.values()))
     for row, p in zip(rows, preps, strict=True):
         if p.consistency is None:
             row["consistency_error"] = p.consistency_error
