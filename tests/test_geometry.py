@@ -12,6 +12,7 @@ from ccot.geometry import (
     project_onto_path,
     project_onto_paths,
     swept_contacts,
+    xy_bounds,
 )
 
 
@@ -178,3 +179,21 @@ def test_swept_contacts_against_dense_sampling():
     assert between.sum() > 50
     first = taus[0][np.argmax(dense, axis=1)]
     assert (np.abs(first[between] - at[between]) <= 1e-3 + 2.0**-10).all()  # a sample, and the resolution of a turn
+
+
+def test_xy_bounds_match_the_reduces_over_steps():
+    """xy_bounds: np.min / np.max over the steps (NaN propagating), or np.fmin / np.fmax (NaN skipped, a
+    row never seen at +-never), whatever the step count and with a third coordinate present."""
+    rng = np.random.default_rng(0)
+    poses = rng.normal(0.0, 20.0, (7, 31, 3))
+    poses[1, 4, 0] = np.nan
+    poses[2] = np.nan
+    lo, hi = xy_bounds(poses)
+    np.testing.assert_array_equal(lo, poses[..., :2].min(axis=1))
+    np.testing.assert_array_equal(hi, poses[..., :2].max(axis=1))
+    lo, hi = xy_bounds(poses, skip_nan=True)
+    np.testing.assert_array_equal(lo, np.fmin.reduce(poses[..., :2], axis=1))
+    np.testing.assert_array_equal(hi, np.fmax.reduce(poses[..., :2], axis=1))
+    lo, hi = xy_bounds(poses, skip_nan=True, never=np.inf)
+    assert np.all(lo[2] == np.inf) and np.all(hi[2] == -np.inf)
+    np.testing.assert_array_equal(lo[[0, 1, 3]], np.fmin.reduce(poses[[0, 1, 3], :, :2], axis=1))
