@@ -192,3 +192,20 @@ def test_launch_config_files_are_readable_by_all(outside):
         os.umask(old)
     for name in ("zero3_4gpu.yaml", "ds_zero3.json"):
         assert (outside / "launch" / name).stat().st_mode & 0o777 == 0o644, name
+
+
+def test_deepspeed_on_cpu_builds_no_shared_memory_op(monkeypatch):
+    """A DeepSpeed launch on CPU must not JIT-compile deepspeed_shm_comm (40-70 s at a machine's first start):
+    after ccot's preflight, DeepSpeed's own build_shm_op returns None without building."""
+    pytest.importorskip("deepspeed")
+    import deepspeed.ops
+    from deepspeed.comm.torch import build_shm_op
+
+    from ccot.train.recipe import require_launch_extras
+
+    monkeypatch.setenv("ACCELERATE_USE_DEEPSPEED", "true")
+    monkeypatch.setenv("ACCELERATE_DEEPSPEED_ZERO_STAGE", "2")
+    monkeypatch.setitem(deepspeed.ops.__compatible_ops__, "deepspeed_shm_comm", True)
+    require_launch_extras("ccot train")
+    assert deepspeed.ops.__compatible_ops__["deepspeed_shm_comm"] is False
+    assert build_shm_op() is None

@@ -335,8 +335,23 @@ def require_launch_extras(command: str, tensorboard: str | bool = "auto") -> Non
     engine = launch_engine()
     if engine.startswith("zero"):
         require("deepspeed", f"{command} under a DeepSpeed launch config ({ENGINES.get(engine, engine)})")
+        if not torch.cuda.is_available():
+            skip_deepspeed_shm_build()
     if tensorboard is True:
         require("tensorboard", f"{command} train.tensorboard=true")
+
+
+def skip_deepspeed_shm_build() -> None:
+    """Keep DeepSpeed on CPU processes from compiling its shared-memory all-reduce.
+
+    DeepSpeed's CPU accelerator JIT-compiles ``deepspeed_shm_comm`` when its backend starts, the first time on a
+    machine (40-70 s on 2 cores, cached in ``~/.cache/torch_extensions``); without it the collectives go through
+    gloo, which ZeRO uses anyway for training. ccot's CPU launches are smoke runs of the tiny model (the test suite
+    among them), where the compile would cost more than the whole run. ``deepspeed.ops.__compatible_ops__`` is the
+    dict DeepSpeed's ``build_shm_op`` consults; an op marked incompatible there is not built."""
+    import deepspeed.ops
+
+    deepspeed.ops.__compatible_ops__["deepspeed_shm_comm"] = False
 
 
 def _launch_record(out_dir: Path) -> dict[str, Any]:
