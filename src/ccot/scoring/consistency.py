@@ -44,7 +44,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ccot.constants import NUM_WAYPOINTS, ROLLOUT_STEPS
-from ccot.geometry import swept_contacts
+from ccot.geometry import swept_contacts, xy_bounds
 from ccot.labels.rollout import ROUND_DECIMALS, PlanActors, nested_floats, record_plan_actors
 from ccot.labels.schema import LEAF_ORDER
 from ccot.labels.tree import distance_profiles, profile_distances
@@ -96,13 +96,13 @@ class ConsistencyRecord:
     """What a record contributes to the consistency figures (everything independent of the answer)."""
 
     leaf_waypoints: FloatArray  # (9, 6, 2) labels.leaves[].waypoints in LEAF_ORDER, ego frame at t
-    leaf_profiles: FloatArray  # (9, 6) their distance profiles (ccot.labels.tree.distance_profiles)
     leaf_safe_label: BoolArray  # (9,) labels.leaves[].safe
     leaf_rollouts: FloatArray  # (9, K, 3) labels.leaves[].rollout (steps t+0.1 ... t+3 s)
     reactive_at: npt.NDArray[np.int64]  # (M, 2) (leaf, actor index) of each recorded follower reaction
     reactive_poses: FloatArray  # (M, K, 3) labels.leaves[].reactive[].rollout: the follower under that leaf
     actors: PlanActors  # the record's counted actors, ego box and margin (ccot.labels.rollout.record_plan_actors)
     leaf_safe: BoolArray | None = None  # (9,) the contact test's verdict on each leaf (recheck_leaves)
+    leaf_profiles: FloatArray | None = None  # (9, 6) the leaves' distance profiles (fill_leaf_profiles)
 
 
 def prepare_consistency(record: Mapping[str, Any], actors: PlanActors | None = None) -> ConsistencyRecord:
@@ -122,13 +122,22 @@ def prepare_consistency(record: Mapping[str, Any], actors: PlanActors | None = N
     wp = nested_floats([lf["waypoints"] for lf in leaves], (N_LEAVES, NUM_WAYPOINTS, 2))
     roll = nested_floats([lf["rollout"] for lf in leaves], (N_LEAVES, ROLLOUT_STEPS, 3))
     plan_actors = actors if actors is not None else record_plan_actors(labels)
-    col = {int(a["id"]): n for n, a in enumerate(a for a in labels["actors_future"] if a.get("counted", True))}
+    ids = getattr(plan_actors, "ids", None)  # a SafetyRecord read the same ids from the same actors already
+    col = ({i: n for n, i in enumerate(ids.tolist())} if ids is not None else
+           {int(a["id"]): n for n, a in enumerate(a for a in labels["actors_future"] if a.get("counted", True))})
     moved = [(j, col[int(f["id"])], f["rollout"]) for j, lf in enumerate(leaves) for f in (lf.get("reactive") or [])
              if int(f["id"]) in col]
     at = np.array([m[:2] for m in moved], dtype=np.int64).reshape(-1, 2)
     poses = nested_floats([m[2] for m in moved], (len(moved), ROLLOUT_STEPS, 3)) if moved else np.zeros((0, ROLLOUT_STEPS, 3))
-    return ConsistencyRecord(wp, distance_profiles(wp), np.array([bool(lf["safe"]) for lf in leaves]), roll, at, poses,
-                             plan_actors)
+    return ConsistencyRecord(wp, np.array([bool(lf["safe"]) for lf in leaves]), roll, at, poses, plan_actors)
+
+
+def fill_leaf_profiles(records: Sequence[ConsistencyRecord]) -> None:
+    """Fill each record's ``leaf_profiles`` (:func:`ccot.labels.tree.distance_profiles` of its leaves), all at once."""
+    todo = list({id(c): c for c in records if c.leaf_profiles is None}.values())
+    if todo:
+        for c, prof in zip(todo, distance_profiles(np.stack([c.leaf_waypoints for c in todo])), strict=True):
+            c.leaf_profiles = prof
 
 
 def recheck_leaves(records: Sequence[ConsistencyRecord]) -> None:
@@ -163,8 +172,8 @@ def _recheck_chunk(chunk: Sequence[ConsistencyRecord]) -> None:
     # leaves from the origin (a sweep between poses stays inside their bounding box); the continuous
     # test then runs on its pairs with the 9 leaves (its own swept-circle pre-test per step first).
     e_all = ego.reshape(len(chunk), -1, 3)
-    u_lo, u_hi = e_all.min(axis=1)[:, :2], e_all.max(axis=1)[:, :2]  # (R, 2)
-    a_lo, a_hi = np.fmin.reduce(logs, axis=1)[:, :2], np.fmax.reduce(logs, axis=1)[:, :2]  # (A, 2), NaN: never seen
+    u_lo, u_hi = xy_bounds(e_all)  # (R, 2)
+    a_lo, a_hi = xy_bounds(logs, skip_nan=True)  # (A, 2), NaN: never seen
     reach = (np.hypot(grown[:, 0], grown[:, 1])[rec_of_actor] + np.hypot(sizes[:, 0], sizes[:, 1])) / 2  # (A,)
     is_follower = np.concatenate([c.actors.follower for c in chunk]) & np.repeat([c.actors.reactive for c in chunk], counts)
     with np.errstate(invalid="ignore"):  # NaN compares False: an actor never seen is not near
@@ -184,6 +193,13 @@ def _recheck_chunk(chunk: Sequence[ConsistencyRecord]) -> None:
     if reacted:  # each recorded reaction replaces its follower's log replay in the (leaf, follower) pair
         leaf = np.concatenate([c.reactive_at[:, 0] for _, c in reacted])
         poses[np.searchsorted(cand, glob) * N_LEAVES + leaf, 1:] = np.concatenate([c.reactive_poses for _, c in reacted])
+    # The same exact pre-test per (leaf, actor) pair: the leaf's own path and the poses the actor takes under it.
+    e_lo, e_hi = xy_bounds(ego, skip_nan=True)  # (R*9, 2)
+    p_lo, p_hi = xy_bounds(poses, skip_nan=True)  # (P, 2), NaN: never seen
+    r = reach[actor][:, None]
+    with np.errstate(invalid="ignore"):
+        keep = ((p_hi >= e_lo[plan] - r) & (p_lo <= e_hi[plan] + r)).all(axis=1)
+    actor, plan, poses = actor[keep], plan[keep], poses[keep]
     ego_boxes = np.concatenate([ego[plan], np.broadcast_to(grown[rec_of_actor[actor]][:, None], (plan.size, k + 1, 2))], axis=-1)
     actor_boxes = np.concatenate([poses, np.broadcast_to(sizes[actor][:, None], (plan.size, k + 1, 2))], axis=-1)
     touched = swept_contacts(ego_boxes, actor_boxes)[0].any(axis=1)  # (P,)
@@ -208,7 +224,8 @@ def sample_consistency(rows: Sequence[dict[str, Any]], crecs: Sequence[Consisten
 
     Args:
         rows: the scorer's rows (their ``parse.fields``, ``meta_pred``, ``plan_contact`` / ``coll_steps`` are read).
-        crecs: each row's :class:`ConsistencyRecord` (leaf_safe filled), None where the record has no tree.
+        crecs: each row's :class:`ConsistencyRecord` (leaf_safe filled where the row states a leaf outcome),
+            None where the record has no tree.
         preds: each row's parsed trajectory (6, 2), None where unreadable.
 
     Returns:
@@ -221,6 +238,7 @@ def sample_consistency(rows: Sequence[dict[str, Any]], crecs: Sequence[Consisten
     ok = [i for i, c in enumerate(crecs) if c is not None]
     if not ok or not keys:
         return out
+    fill_leaf_profiles([crecs[i] for i in ok])
     leaf_prof = np.stack([crecs[i].leaf_profiles for i in ok])  # (M, 9, 6)
     parsed = np.array([preds[i] is not None for i in ok])
     wp = np.stack([preds[i] if preds[i] is not None else np.zeros((NUM_WAYPOINTS, 2)) for i in ok])
@@ -238,7 +256,8 @@ def sample_consistency(rows: Sequence[dict[str, Any]], crecs: Sequence[Consisten
     nearest = np.argmax(in_class, axis=1)  # the first of the class in the tree order
     cls = np.where(in_stated, stated, nearest)
     claims = np.array([[f.get(name) for name in LEAF_NAMES] for f in fields], dtype=object)  # (M, 9) Safe/Unsafe/None
-    truth = np.stack([crecs[i].leaf_safe for i in ok])  # (M, 9)
+    unchecked = np.ones(N_LEAVES, dtype=bool)  # a record no answer states a leaf of is not re-checked: no claim to verify
+    truth = np.stack([crecs[i].leaf_safe if crecs[i].leaf_safe is not None else unchecked for i in ok])  # (M, 9)
     said_safe, said_unsafe = claims == "Safe", claims == "Unsafe"
     verified = ((said_safe & truth) | (said_unsafe & ~truth)).sum(axis=1) / N_LEAVES
     stated_safe = (stated >= 0) & said_safe[m_rows, np.maximum(stated, 0)]

@@ -79,14 +79,15 @@ def prepare_record(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRec
     else:
         ego_lw = np.asarray((labels.get("ego_size_m") or c.default_ego_size_m)[:2], dtype=np.float64)
     actors = labels.get("actors_future") or []
-    keep = M.counted_mask([a.get("category") for a in actors], [bool(a.get("is_static")) for a in actors], c.classes,
+    keep = M.counted_mask([a.get("category") for a in actors],  # is_static read only where it counts
+                          [bool(a.get("is_static")) for a in actors] if not c.include_static else (), c.classes,
                           c.vehicle_classes, c.include_static)
     counted = [a for a, k in zip(actors, keep, strict=True) if k]
     boxes = np.full((len(counted), NUM_WAYPOINTS, 5), np.nan)
     if counted:
         boxes[..., :3] = nested_floats([a["poses"] for a in counted], (len(counted), NUM_WAYPOINTS, 3))
         boxes[..., 3:] = np.array([a["size_m"][:2] for a in counted], dtype=np.float64)[:, None, :]
-    n_ex = int(sum(sum(bool(e) for e in (a.get("extrapolated") or [])) for a in counted))
+    n_ex = int(sum([sum(map(bool, a.get("extrapolated") or ())) for a in counted]))
     tti = labels.get("time_to_impact_s")
     meta = {
         "id": record["id"], "scenario": record.get("scenario"), "scenario_type": record.get("scenario_type"),
@@ -140,4 +141,5 @@ def prepare_records(records: Sequence[Mapping[str, Any]], cfg: Any = None) -> li
             out.append(prepare_record(rec, mcfg))
         except Exception as exc:  # noqa: BLE001 - one broken record must not stop the run; it is counted
             out.append(f"{type(exc).__name__}: {exc}"[:500])
+    C.fill_leaf_profiles([p.consistency for p in out if not isinstance(p, str) and p.consistency is not None])
     return out
