@@ -157,12 +157,15 @@ def test_corrupted_record_is_a_counted_score_error_not_a_crash(records):
     del broken["target"]
     broken2 = copy.deepcopy(records[2])
     broken2["labels"]["actors_future"][0]["poses"] = "garbage"
-    recs = [records[0], broken, broken2, records[3]]
-    rows, s = score_generations(recs, _perfect([records[0], records[3]]))
-    assert s["n"] == 4 and s["n_score_errors"] == 2
-    assert [bool(r.get("score_error")) for r in rows] == [False, True, True, False]
+    broken3 = copy.deepcopy(records[4])
+    broken3["labels"]["ego_size_m"] = [1.0]  # one number: once crashed the batch's stack instead of one row
+    recs = [records[0], broken, broken2, records[3], broken3]
+    rows, s = score_generations(recs, _perfect([records[0], records[3], broken3]))
+    assert s["n"] == 5 and s["n_score_errors"] == 3
+    assert [bool(r.get("score_error")) for r in rows] == [False, True, True, False, True]
     assert "KeyError" in rows[1]["score_error"] and s["subsets"]["mixed"]["n"] == 2
-    assert {e["id"] for e in s["score_errors"]} == {broken["id"], broken2["id"]}
+    assert "labels.ego_size_m" in rows[4]["score_error"]
+    assert {e["id"] for e in s["score_errors"]} == {broken["id"], broken2["id"], broken3["id"]}
 
 
 def test_duplicate_generation_ids_are_an_error(records):

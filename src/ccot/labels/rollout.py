@@ -472,7 +472,7 @@ def record_plan_actors(labels: Mapping[str, Any]) -> PlanActors:
             if a.get("follower"):
                 speed[j] = a["speeds"]
     return PlanActors(
-        ego_size=np.asarray(labels["ego_size_m"][:2], dtype=np.float64), margin_m=float(safety["margin_m"]),
+        ego_size=np.asarray(labels["ego_size_m"][:2], dtype=np.float64).reshape(2), margin_m=float(safety["margin_m"]),
         reactive=safety.get("reactive") == "idm", actors=actors, actor_speed=speed,
         sizes=np.array([a["size_m"][:2] for a in counted], dtype=np.float64).reshape(n, 2),
         follower=np.array([bool(a.get("follower")) for a in counted], dtype=bool))

@@ -78,6 +78,8 @@ def prepare_record(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRec
         ego_lw = np.asarray(c.ego_size_m, dtype=np.float64)
     else:
         ego_lw = np.asarray((labels.get("ego_size_m") or c.default_ego_size_m)[:2], dtype=np.float64)
+        if ego_lw.shape != (2,) or not np.isfinite(ego_lw).all():  # e.g. [1.0]: would break the batch's stack later
+            raise ValueError(f"labels.ego_size_m must start with the ego's length and width [m], got {labels.get('ego_size_m')}")
     actors = labels.get("actors_future") or []
     keep = M.counted_mask([a.get("category") for a in actors],  # is_static read only where it counts
                           [bool(a.get("is_static")) for a in actors] if not c.include_static else (), c.classes,
