@@ -34,7 +34,10 @@ judged exactly as a leaf is.
 
 from __future__ import annotations
 
+import functools
 import itertools
+import math
+import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -426,8 +429,28 @@ def rollout_outcomes(windows: Sequence[WindowRollouts], cfg: RolloutConfig) -> l
 
 
 def nested_floats(values: list, shape: tuple[int, ...]) -> FloatArray:
-    """A JSON nested list of numbers as an array of ``shape`` (``null`` -> NaN): the flat fast path
-    first, numpy's nested conversion where a ``null`` is met."""
+    """A JSON nested list of numbers as an array of ``shape`` (``null`` -> NaN).
+
+    The fast path packs the flattened numbers straight into the array (``struct``: about a third
+    fewer instructions per number than ``np.fromiter``); anything it refuses (a ``null``, a string,
+    a list of another shape) goes through numpy's conversion, which gives the values and the errors.
+    """
+    count = math.prod(shape)
+    out = np.empty(count)
+    try:
+        _packer(count).pack_into(out, 0, *_chain(values, len(shape) - 1))
+    except Exception:  # noqa: BLE001 - numpy's conversion below decides (and words the error)
+        return _numpy_floats(values, shape)
+    return out.reshape(shape)
+
+
+@functools.lru_cache(maxsize=512)
+def _packer(count: int) -> struct.Struct:
+    return struct.Struct(f"{count}d")  # native doubles: numpy's float64 layout
+
+
+def _numpy_floats(values: list, shape: tuple[int, ...]) -> FloatArray:
+    """:func:`nested_floats` by numpy: the flat iteration first, numpy's nested conversion where a ``null`` is met."""
     try:
         flat = np.fromiter(_chain(values, len(shape) - 1), dtype=np.float64)
     except TypeError:
