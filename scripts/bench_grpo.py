@@ -41,6 +41,7 @@ for _var in ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE", "HF_DATASETS_OFFLINE"):
     os.environ.setdefault(_var, "1")
 
 from ccot.cli import main as ccot  # noqa: E402
+from ccot.jsonl import read_records  # noqa: E402
 from ccot.scoring.reward import REWARD_KEYS  # noqa: E402
 
 
@@ -71,32 +72,25 @@ def eval_numbers(out: Path) -> dict:
             "l2_avg@3s": sub.get("l2_avg@3s")}
 
 
+def mean_or_none(values) -> float | None:
+    """The mean of the values that are not None, to 4 places; None where there are none."""
+    vals = [v for v in values if v is not None]
+    return round(statistics.mean(vals), 4) if vals else None
+
+
 def quarter_means(values: list[float | None]) -> list[float | None]:
     """[mean of the first quarter of the steps, mean of the last quarter], the steps without a value left out."""
     k = max(1, len(values) // 4)
-
-    def mean(part):
-        vals = [v for v in part if v is not None]
-        return round(statistics.mean(vals), 4) if vals else None
-
-    return [mean(values[:k]), mean(values[-k:])]
+    return [mean_or_none(values[:k]), mean_or_none(values[-k:])]
 
 
 def parsed_term_curves(rollouts: Path, steps: list[int]) -> dict[str, list[float | None]]:
     """Per term, its mean per step over the step's parsed completions (``format`` 1); None where none parsed."""
     by_step: dict[int, list[dict]] = {s: [] for s in steps}
-    with rollouts.open(encoding="utf-8") as f:
-        for line in f:
-            if line.strip():
-                r = json.loads(line)
-                if r["reward"].get("format") == 1 and r["step"] in by_step:
-                    by_step[r["step"]].append(r["reward"])
-
-    def mean(blocks, key):
-        vals = [b[key] for b in blocks if b.get(key) is not None]
-        return round(statistics.mean(vals), 4) if vals else None
-
-    return {k: [mean(by_step[s], k) for s in steps] for k in REWARD_KEYS}
+    for r in read_records(rollouts):
+        if r["reward"].get("format") == 1 and r["step"] in by_step:
+            by_step[r["step"]].append(r["reward"])
+    return {k: [mean_or_none(b.get(k) for b in by_step[s]) for s in steps] for k in REWARD_KEYS}
 
 
 def plot_terms(steps: list[int], all_curves: dict, parsed_curves: dict, zero: dict[str, list[int]], path: Path) -> None:

@@ -12,12 +12,12 @@ ccot first on ``PYTHONPATH`` to compare two versions of the contact test on the 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
 from ccot.constants import NUM_WAYPOINTS, WAYPOINT_DT_S
+from ccot.eval.io import load_records
 from ccot.idm import IDMParams
 from ccot.labels.rollout import FollowerRule
 from ccot.scoring.protocol import SafetyConfig
@@ -25,7 +25,7 @@ from ccot.scoring.safety import prepare_safety, safety_scores
 
 
 def report(dataset: Path, speeds: list[float]) -> str:
-    records = [json.loads(line) for split in ("train", "val") for line in (dataset / f"{split}.jsonl").open()]
+    records = load_records(dataset, "train") + load_records(dataset, "val")
     cfg = SafetyConfig()
     prepared = [prepare_safety(r, cfg) for r in records]
     readable = np.ones(len(records), dtype=bool)

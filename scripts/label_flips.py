@@ -11,20 +11,16 @@ first ``--show`` differing windows with what changed.
 from __future__ import annotations
 
 import argparse
-import json
 from collections import Counter
 from pathlib import Path
 
+from ccot import jsonl
+
 
 def read_records(folder: Path) -> dict[str, dict]:
-    out = {}
-    for split in ("train", "val", "test"):
-        path = folder / f"{split}.jsonl"
-        if path.exists():
-            for line in path.open():
-                rec = json.loads(line)
-                out[rec["id"]] = rec
-    return out
+    """Every record of the build's splits, by id."""
+    return {rec["id"]: rec for split in ("train", "val", "test") if (folder / f"{split}.jsonl").exists()
+            for rec in jsonl.read_records(folder / f"{split}.jsonl")}
 
 
 def window_changes(old: dict, new: dict) -> list[str]:

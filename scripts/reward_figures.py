@@ -83,8 +83,11 @@ def envelope_coverage(records: list[dict]) -> tuple[int, int, int, int]:
     return tuple(out)  # type: ignore[return-value]
 
 
-def score_classes(records: list[dict], answers: dict[str, list[str]], agents, reward=None) -> dict[str, list[dict]]:
-    prepared = prepare_records(records, {"bootstrap": {"samples": 0}})
+def score_classes(records: list[dict], answers: dict[str, list[str]], agents, reward=None,
+                  prepared: list | None = None) -> dict[str, list[dict]]:
+    """Each class's rows; ``prepared``: the records' :func:`prepare_records`, when the caller scores them again."""
+    if prepared is None:
+        prepared = prepare_records(records, {"bootstrap": {"samples": 0}})
     names = list(answers)
     rows = score_texts([p for _ in names for p in prepared], [t for n in names for t in answers[n]],
                        {"bootstrap": {"samples": 0}}, agents=agents, reward=reward)
@@ -157,11 +160,12 @@ def baselines_vs_oracle(label: str, records: list[dict], data: Path, train: list
     agents = labeller_agents(data)
     weights = load_reward_weights(None)
     mlp = train_ego_mlp(train)
+    prepared = prepare_records(records, {"bootstrap": {"samples": 0}})  # once for the six baselines
     totals = {}
     for name in ("oracle", "constant_velocity", "constant_acceleration", "ego_mlp", "expert", "constant_speed"):
         gens = [g["text"] for g in baseline_generations(records, name, ego_mlp=mlp)]
         w = weights if name == "oracle" else with_copied(weights, COPIED_REWARD_TERMS)
-        rows = score_classes(records, {name: gens}, agents, w)[name]
+        rows = score_classes(records, {name: gens}, agents, w, prepared)[name]
         totals[name] = mean_of(rows, "total")
     print(f"  {label}: mean reward total " + ", ".join(f"{k} {v:.3f}" for k, v in totals.items())
           + f"; oracle >= every blind baseline: {all(totals['oracle'] >= totals[b] for b in ('constant_velocity', 'constant_acceleration', 'ego_mlp'))}")
@@ -184,13 +188,12 @@ def main() -> None:
                     for s in args.seeds]
         for label, sets in jobs:
             data = sets["default"]
-            records = load_records(data, "train") + load_records(data, "val")
-            tables.append(report(label, records, data))
-            baselines_vs_oracle("default build", load_records(data, "val") + load_records(data, "train"), data,
-                                load_records(data, "train"))
+            train, val = load_records(data, "train"), load_records(data, "val")
+            tables.append(report(label, train + val, data))
+            baselines_vs_oracle("default build", val + train, data, train)
             if "paper" in sets:
-                paper = load_records(sets["paper"], "train") + load_records(sets["paper"], "val")
-                baselines_vs_oracle("experiment=paper build", paper, sets["paper"], load_records(sets["paper"], "train"))
+                train, val = load_records(sets["paper"], "train"), load_records(sets["paper"], "val")
+                baselines_vs_oracle("experiment=paper build", train + val, sets["paper"], train)
     print("\nmean over the sets (the docs' table):")
     print(f"  {'class':<14}" + "".join(f"{c[:9]:>10}" for c in COLUMNS))
     for name in tables[0]:
