@@ -179,9 +179,9 @@ def test_a_root_simulated_with_unrecorded_settings_is_refused(sim_root):
 
 def test_the_vllm_backend_without_vllm_says_what_to_install(tmp_path):
     from ccot.closedloop.policies import make_policy
-    from ccot.inference.generate import vllm_available
+    from ccot.extras import installed
 
-    if vllm_available():
+    if installed("vllm"):
         pytest.skip("vLLM is installed here")
     c = ClosedLoopConfig.from_cfg(cl_config("policy=model", "model.model_path=x", "model.backend=vllm"))
     from ccot.config import ConfigError

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from ccot.inference.generate import adapt_messages, prompt_messages, vllm_available, vllm_messages
+from ccot.extras import installed
+from ccot.inference.generate import adapt_messages, prompt_messages, vllm_messages
 from ccot.labels.prompt import image_paths, messages_for_variant
 
 
@@ -32,7 +33,7 @@ def test_vllm_messages_use_file_urls(by_name):
 
 
 def test_vllm_backend_is_guarded(tmp_path, by_name):
-    if vllm_available():
+    if installed("vllm"):
         pytest.skip("vLLM installed: the guard is not exercised")
     from ccot.config import ConfigError
     from ccot.inference.generate import generate_vllm

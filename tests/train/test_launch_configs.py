@@ -201,7 +201,7 @@ def test_deepspeed_on_cpu_builds_no_shared_memory_op(monkeypatch):
     import deepspeed.ops
     from deepspeed.comm.torch import build_shm_op
 
-    from ccot.train.recipe import require_launch_extras
+    from ccot.train.arguments import require_launch_extras
 
     monkeypatch.setenv("ACCELERATE_USE_DEEPSPEED", "true")
     monkeypatch.setenv("ACCELERATE_DEEPSPEED_ZERO_STAGE", "2")

@@ -305,13 +305,11 @@ def _generate_into(records: Sequence[dict[str, Any]], path: Path, settings: Gene
                          tensor_parallel_size=v.tensor_parallel_size, **common)
 
 
-def _evaluate(cfg: DictConfig, ec: EvalConfig, variant_info: dict[str, Any] | None = None,
-              ranks: EvalRanks | None = None) -> int:
+def _evaluate(cfg: DictConfig, ec: EvalConfig, variant_info: dict[str, Any], ranks: EvalRanks) -> int:
     from ccot.experiment import check_dataset
     from ccot.scoring.protocol import labeller_agents
     from ccot.versions import check_versions
 
-    ranks = ranks or EvalRanks()
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     mcfg = resolve_metrics(metrics_cfg_of(ec.metrics, ec.variant, ec.comparison))  # validated once, before any work
     reward = load_reward_weights(ec.reward)  # the eval/reward config, validated before any work too
@@ -357,7 +355,7 @@ def _evaluate(cfg: DictConfig, ec: EvalConfig, variant_info: dict[str, Any] | No
         "backend": ec.backend,
         "structured": settings.structured if settings is not None else None,
         "label": ec.label,
-        "variant": variant_info or {"variant": ec.variant},  # which variant was evaluated, and where it came from
+        "variant": variant_info,  # which variant was evaluated, and where it came from
         "config_hash": config_hash(cfg),
         "config": OmegaConf.to_container(cfg, resolve=True),
     }

@@ -285,14 +285,6 @@ def generate_hf(records: Sequence[dict[str, Any]], out_path: str | Path, *, mode
 # vLLM backend (optional)
 
 
-def vllm_available() -> bool:
-    try:
-        importlib.import_module("vllm")
-    except ImportError:
-        return False
-    return True
-
-
 # ccot's dtype names -> vLLM's. "auto" is bfloat16, the dtype Qwen2.5-VL is trained and published in:
 # vLLM's own "auto" follows the checkpoint and serves a float32 one in float16, which is not what was trained.
 _VLLM_DTYPES = {"auto": "bfloat16", "bf16": "bfloat16", "bfloat16": "bfloat16", "fp16": "float16",

@@ -249,6 +249,15 @@ def _differences(a: Any, b: Any, prefix: str = "") -> list[str]:
     return [] if a == b else [f"{prefix.rstrip('.')}: {a!r} -> {b!r}"]
 
 
+def _rewrite_generations(p: Path, rows: list[tuple[str, str]]) -> None:
+    """Replace ``p`` by these (id, text) rows: a temporary file and one rename, so it is never half-written."""
+    tmp = p.with_name(p.name + ".tmp")
+    with naming_file(tmp), tmp.open("wb") as f:
+        for gid, text in rows:
+            f.write(orjson.dumps({"id": gid, "text": text}) + b"\n")
+    tmp.replace(p)
+
+
 def claim_generations(path: str | Path, stamp: dict[str, Any]) -> list[str]:
     """Before generating into ``path``: refuse to resume a file another model / variant / setting
     wrote; drop the answers whose prompt changed since they were generated (they are generated
@@ -277,13 +286,8 @@ def claim_generations(path: str | Path, stamp: dict[str, Any]) -> list[str]:
         old_prompts = dict((old or {}).get("prompt_sha") or {})
         changed = [i for i in texts if i in new_prompts and old_prompts.get(i) not in (None, new_prompts[i])]
         if changed:  # rewrite without them (a temporary file and one rename: the file is never half-written)
-            keep = set(texts) - set(changed)
-            tmp = p.with_name(p.name + ".tmp")
-            with tmp.open("wb") as f:
-                for gid, text in texts.items():
-                    if gid in keep:
-                        f.write(orjson.dumps({"id": gid, "text": text}) + b"\n")
-            tmp.replace(p)
+            dropped = set(changed)
+            _rewrite_generations(p, [(gid, text) for gid, text in texts.items() if gid not in dropped])
         # answers of ids this run does not ask for keep the hash of the prompt they were generated for
         stamp = {**stamp, "prompt_sha": {**{i: h for i, h in old_prompts.items() if i in texts}, **new_prompts}}
     stamp_path(p).parent.mkdir(parents=True, exist_ok=True)
@@ -344,11 +348,7 @@ def merge_shards(generations: str | Path, stamp: dict[str, Any], order: Sequence
     ordered = [i for i in dict.fromkeys(str(o) for o in order) if i in texts]
     placed = set(ordered)
     ordered += [i for i in texts if i not in placed]
-    tmp = p.with_name(p.name + ".tmp")
-    with naming_file(tmp), tmp.open("wb") as f:
-        for gid in ordered:
-            f.write(orjson.dumps({"id": gid, "text": texts[gid]}) + b"\n")
-    tmp.replace(p)
+    _rewrite_generations(p, [(gid, texts[gid]) for gid in ordered])
     for shard in shards:
         shard.unlink()
         stamp_path(shard).unlink(missing_ok=True)

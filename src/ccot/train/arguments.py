@@ -1,5 +1,5 @@
-"""What the SFT recipe and GRPO pass to transformers alike: precision (and the launcher's agreeing with it) and
-activation checkpointing.
+"""What the SFT recipe and GRPO share: precision (and the launcher's agreeing with it), activation
+checkpointing, and the launch's engine with the packages it needs.
 
 Both trainers build their ``TrainingArguments`` (``ccot.train.recipe``) or ``GRPOConfig``
 (``ccot.train.grpo``) from these, so ``train.bf16: auto`` and ``gradient_checkpointing`` mean the same
@@ -9,10 +9,16 @@ in both.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
+from pathlib import Path
 from typing import Any
 
 from ccot.config import ConfigError
+
+# The engines a run can be launched under (launch_engine), as the messages name them. One process, torchrun and
+# accelerate's DDP share one: their checkpoints are the same (the adapter, torch's optimizer.pt, ...).
+ENGINES = {"ddp": "one process or DDP", "fsdp": "FSDP", "zero2": "DeepSpeed ZeRO-2", "zero3": "DeepSpeed ZeRO-3"}
 
 
 def resolve_bf16(setting: Any) -> bool:
@@ -60,3 +66,60 @@ def agree_launcher_precision(bf16: bool, key: str = "train.bf16") -> str | None:
                 "(no bf16 on this hardware, or set so), so the run trains in float32; "
                 "`ccot launch-config NAME device=cpu` writes a config without it")
     return None
+
+
+def launch_engine() -> str:
+    """The engine of this launch, a key of :data:`ENGINES`, from the variables ``accelerate launch`` sets for its
+    processes (``ACCELERATE_USE_DEEPSPEED`` and the DeepSpeed JSON's ZeRO stage, ``ACCELERATE_USE_FSDP``);
+    ``ddp`` for one process, torchrun and accelerate's DDP. Read before any process group exists."""
+    def flag(name: str) -> bool:
+        return os.environ.get(name, "false").strip().lower() in ("1", "true", "yes")
+
+    if flag("ACCELERATE_USE_DEEPSPEED"):
+        stage = None
+        ds_file = os.environ.get("ACCELERATE_DEEPSPEED_CONFIG_FILE")
+        if ds_file and Path(ds_file).is_file():
+            try:
+                stage = json.loads(Path(ds_file).read_text(encoding="utf-8")).get("zero_optimization", {}).get("stage")
+            except ValueError:  # DeepSpeed also reads HJSON; the stage then stays unknown
+                pass
+        if stage is None:  # a YAML's own zero_stage (no JSON)
+            env = os.environ.get("ACCELERATE_DEEPSPEED_ZERO_STAGE", "")
+            stage = env if env.isdigit() else "?"
+        return f"zero{stage}"
+    if flag("ACCELERATE_USE_FSDP"):
+        return "fsdp"
+    return "ddp"
+
+
+def require_launch_extras(command: str, tensorboard: str | bool = "auto") -> None:
+    """A DeepSpeed launch (:func:`launch_engine`) without deepspeed, or ``train.tensorboard=true`` without
+    tensorboard, is a user error naming the extra, raised before the stage writes anything.
+
+    Raises:
+        ConfigError: the package is not installed.
+    """
+    from ccot.extras import require
+
+    engine = launch_engine()
+    if engine.startswith("zero"):
+        require("deepspeed", f"{command} under a DeepSpeed launch config ({ENGINES.get(engine, engine)})")
+        import torch
+
+        if not torch.cuda.is_available():
+            skip_deepspeed_shm_build()
+    if tensorboard is True:
+        require("tensorboard", f"{command} train.tensorboard=true")
+
+
+def skip_deepspeed_shm_build() -> None:
+    """Keep DeepSpeed on CPU processes from compiling its shared-memory all-reduce.
+
+    DeepSpeed's CPU accelerator JIT-compiles ``deepspeed_shm_comm`` when its backend starts, the first time on a
+    machine (40-70 s on 2 cores, cached in ``~/.cache/torch_extensions``); without it the collectives go through
+    gloo, which ZeRO uses anyway for training. ccot's CPU launches are smoke runs of the tiny model (the test suite
+    among them), where the compile would cost more than the whole run. ``deepspeed.ops.__compatible_ops__`` is the
+    dict DeepSpeed's ``build_shm_op`` consults; an op marked incompatible there is not built."""
+    import deepspeed.ops
+
+    deepspeed.ops.__compatible_ops__["deepspeed_shm_comm"] = False

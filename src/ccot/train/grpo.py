@@ -164,7 +164,7 @@ def validate(cfg: DictConfig) -> GrpoInputs:
             raise ConfigError(f"ccot grpo: {key} is required: {what}")
     checked = validate_config(cfg, GrpoRunConfig)
     from ccot.scoring.reward import load_reward_weights
-    from ccot.train.recipe import require_launch_extras
+    from ccot.train.arguments import require_launch_extras
 
     require_launch_extras("ccot grpo")  # a DeepSpeed launch without deepspeed: exit 2 before any output
 
@@ -407,11 +407,17 @@ def zero_std_groups(rollouts: Sequence[dict[str, Any]], num_generations: int) ->
     return counts
 
 
+def zero_std_totals(rows: Sequence[dict[str, Any]]) -> dict[str, int]:
+    """The log rows' ``zero_std_groups`` summed: ``groups`` and each cause of :data:`ZERO_STD_CAUSES`."""
+    return {k: sum((r.get("zero_std_groups") or {}).get(k, 0) for r in rows) for k in ("groups", *ZERO_STD_CAUSES)}
+
+
 def zero_std_advice(rows: Sequence[dict[str, Any]]) -> str | None:
     """The end-of-run warning: the share of zero-std groups over the run's log rows and, for each cause that
     occurred, its share and remedy; None when half the groups or fewer had zero std."""
-    groups = sum((r.get("zero_std_groups") or {}).get("groups", 0) for r in rows)
-    causes = {c: sum((r.get("zero_std_groups") or {}).get(c, 0) for r in rows) for c in ZERO_STD_CAUSES}
+    totals = zero_std_totals(rows)
+    groups = totals["groups"]
+    causes = {c: totals[c] for c in ZERO_STD_CAUSES}
     zero = sum(causes.values())
     if not groups or zero / groups <= 0.5:
         return None
@@ -732,8 +738,7 @@ def run(cfg: DictConfig) -> int:
         summary = {"final": True, "step": trainer.state.global_step, "train_loss": result.training_loss,
                    "reward_first": first and first["reward_mean"], "reward_last": last and last["reward_mean"],
                    "frac_reward_zero_std_mean": sum(zero) / len(zero) if zero else None,
-                   "zero_std_groups": {k: sum((r.get("zero_std_groups") or {}).get(k, 0) for r in rows)
-                                       for k in ("groups", *ZERO_STD_CAUSES)},
+                   "zero_std_groups": zero_std_totals(rows),
                    "prompts": len(prompt_ids), "variant": variant, "sft_adapter": str(adapter), "model_path": base,
                    "config_hash": config_hash(cfg)}
         with open(tmp / LOG_FILE, "a", encoding="utf-8") as f:

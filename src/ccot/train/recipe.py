@@ -27,7 +27,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import re
 import shutil
 import time
@@ -43,8 +42,15 @@ from ccot.config import ConfigError, apply_aliases, config_hash, to_container, v
 from ccot.config_models import ModelNode, StrictSection
 from ccot.experiment import Comparison, check_labeller
 from ccot.jsonl import naming_file
-from ccot.outputs import Replacement, launch_world_size, main_process_lock
-from ccot.train.arguments import agree_launcher_precision, checkpointing_args, resolve_bf16
+from ccot.outputs import Replacement, is_main_process, launch_world_size, main_process_lock
+from ccot.train.arguments import (
+    ENGINES,
+    agree_launcher_precision,
+    checkpointing_args,
+    launch_engine,
+    require_launch_extras,
+    resolve_bf16,
+)
 
 log = logging.getLogger(__name__)
 
@@ -56,9 +62,6 @@ _RESUME_FREE_KEYS = {"resume", "overwrite", "strict_versions", "train.debug_stop
 # the same, e.g. 4 GPUs x grad_accum 4 resumed as 8 GPUs x grad_accum 2: the optimizer steps are the same.
 _BATCH_KEYS = {"train.per_device_batch_size", "train.grad_accum"}
 LAUNCH_FILE = "launch.json"  # the world size (processes) and engine the run was last launched with, beside config.yaml
-# The engines a run can be launched under (launch_engine), as the messages name them. One process, torchrun and
-# accelerate's DDP share one: their checkpoints are the same (the adapter, torch's optimizer.pt, ...).
-ENGINES = {"ddp": "one process or DDP", "fsdp": "FSDP", "zero2": "DeepSpeed ZeRO-2", "zero3": "DeepSpeed ZeRO-3"}
 LOG_FILE = "train_log.jsonl"
 _CHECKPOINT = re.compile(r"^checkpoint-(\d+)$")
 
@@ -297,61 +300,6 @@ def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             out[key] = v
     return out
-
-
-def launch_engine() -> str:
-    """The engine of this launch, a key of :data:`ENGINES`, from the variables ``accelerate launch`` sets for its
-    processes (``ACCELERATE_USE_DEEPSPEED`` and the DeepSpeed JSON's ZeRO stage, ``ACCELERATE_USE_FSDP``);
-    ``ddp`` for one process, torchrun and accelerate's DDP. Read before any process group exists."""
-    def flag(name: str) -> bool:
-        return os.environ.get(name, "false").strip().lower() in ("1", "true", "yes")
-
-    if flag("ACCELERATE_USE_DEEPSPEED"):
-        stage = None
-        ds_file = os.environ.get("ACCELERATE_DEEPSPEED_CONFIG_FILE")
-        if ds_file and Path(ds_file).is_file():
-            try:
-                stage = json.loads(Path(ds_file).read_text(encoding="utf-8")).get("zero_optimization", {}).get("stage")
-            except ValueError:  # DeepSpeed also reads HJSON; the stage then stays unknown
-                pass
-        if stage is None:  # a YAML's own zero_stage (no JSON)
-            env = os.environ.get("ACCELERATE_DEEPSPEED_ZERO_STAGE", "")
-            stage = env if env.isdigit() else "?"
-        return f"zero{stage}"
-    if flag("ACCELERATE_USE_FSDP"):
-        return "fsdp"
-    return "ddp"
-
-
-def require_launch_extras(command: str, tensorboard: str | bool = "auto") -> None:
-    """A DeepSpeed launch (:func:`launch_engine`) without deepspeed, or ``train.tensorboard=true`` without
-    tensorboard, is a user error naming the extra, raised before the stage writes anything.
-
-    Raises:
-        ConfigError: the package is not installed.
-    """
-    from ccot.extras import require
-
-    engine = launch_engine()
-    if engine.startswith("zero"):
-        require("deepspeed", f"{command} under a DeepSpeed launch config ({ENGINES.get(engine, engine)})")
-        if not torch.cuda.is_available():
-            skip_deepspeed_shm_build()
-    if tensorboard is True:
-        require("tensorboard", f"{command} train.tensorboard=true")
-
-
-def skip_deepspeed_shm_build() -> None:
-    """Keep DeepSpeed on CPU processes from compiling its shared-memory all-reduce.
-
-    DeepSpeed's CPU accelerator JIT-compiles ``deepspeed_shm_comm`` when its backend starts, the first time on a
-    machine (40-70 s on 2 cores, cached in ``~/.cache/torch_extensions``); without it the collectives go through
-    gloo, which ZeRO uses anyway for training. ccot's CPU launches are smoke runs of the tiny model (the test suite
-    among them), where the compile would cost more than the whole run. ``deepspeed.ops.__compatible_ops__`` is the
-    dict DeepSpeed's ``build_shm_op`` consults; an op marked incompatible there is not built."""
-    import deepspeed.ops
-
-    deepspeed.ops.__compatible_ops__["deepspeed_shm_comm"] = False
 
 
 def _launch_record(out_dir: Path) -> dict[str, Any]:
@@ -834,7 +782,7 @@ def _train(cfg: DictConfig, tc: TrainConfig) -> int:
         return 0
     bf16 = resolve_bf16(tc.train.bf16)
     precision_note = agree_launcher_precision(bf16)
-    if precision_note and int(os.environ.get("RANK", "0")) == 0:
+    if precision_note and is_main_process():
         print(precision_note)
     args = training_arguments(tc, out_dir, bf16)  # sets up the process group (torchrun / accelerate launch)
     _ = args.world_size
