@@ -363,6 +363,16 @@ def swept_contacts(box_a: FloatArray, box_b: FloatArray) -> tuple[npt.NDArray[np
     return contact.reshape(out_shape), contact_at.reshape(out_shape)
 
 
+def first_contact(hit: npt.NDArray[np.bool_], at: FloatArray, actor_xy: FloatArray, ego_xy: FloatArray) -> int:
+    """Which of the actors in contact within one step (``hit`` (N,) and ``at`` (N,), a column of
+    :func:`swept_contacts`) counts: the earliest touch, of several at once the nearest to the ego at the
+    step's end (``actor_xy`` (N, 2), ``ego_xy`` (2,) [m])."""
+    ns = np.flatnonzero(hit)
+    ns = ns[at[ns] == at[ns].min()]
+    d = np.hypot(*(actor_xy[ns] - ego_xy).T)
+    return int(ns[np.argmin(d)])
+
+
 # ----------------------------------------------------------------------------------------------
 # Paths: arc-length parametrised polylines, extended straight beyond both ends
 

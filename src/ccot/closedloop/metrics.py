@@ -37,7 +37,7 @@ from scipy.signal import savgol_filter
 from ccot.closedloop.config import MetricsConfig
 from ccot.closedloop.world import EpisodeTrace
 from ccot.constants import DT_S
-from ccot.geometry import project_onto_paths, swept_contacts
+from ccot.geometry import first_contact, project_onto_paths, swept_contacts
 from ccot.labels.ttc import TTCConfig, time_to_collision
 
 COMFORT_KEYS = ("lon_accel", "lat_accel", "jerk", "lon_jerk", "yaw_rate", "yaw_accel")
@@ -66,10 +66,7 @@ def expert_impact(trace: EpisodeTrace) -> tuple[int | None, float | None]:
     if not steps.size:
         return None, None
     j = int(steps[0])
-    ns = np.flatnonzero(hit[:, j])
-    ns = ns[at[ns, j] == at[ns, j].min()]
-    d = np.hypot(*(act[ns, j + 1, :2] - ego[j + 1, :2]).T)
-    a = int(ns[np.argmin(d)])
+    a = first_contact(hit[:, j], at[:, j], act[:, j + 1, :2], ego[j + 1, :2])
     v = trace.script_ego_velocity[k0 + 1 + j] - trace.script_actor_velocity[a, k0 + 1 + j]
     return k0 + 1 + j, float(np.hypot(*v))
 

@@ -34,6 +34,7 @@ import json
 import logging
 import sys
 import time
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
@@ -164,8 +165,7 @@ def check_specs(specs: Sequence[ScenarioSpec], out: Path) -> None:
     Raises:
         ValueError: a spec whose type or name cannot name a file, or two specs sharing a file.
     """
-    keys = [s.key for s in specs]
-    twice = sorted({k for k in keys if keys.count(k) > 1})
+    twice = sorted(k for k, n in Counter(s.key for s in specs).items() if n > 1)
     if twice:
         raise ValueError(f"scenarios {twice} are listed twice; each scenario is driven once")
     seen: dict[str, str] = {}

@@ -48,6 +48,7 @@ from ccot.constants import DT_S, HORIZON_S, NUM_WAYPOINTS, WAYPOINT_DT_S
 from ccot.data.types import VEHICLE_CLASSES
 from ccot.geometry import (
     boxes_overlap,
+    first_contact,
     follow_paths,
     project_onto_paths,
     swept_contacts,
@@ -446,10 +447,7 @@ class World:
             bi = int(rows[r])
             if self.collisions[bi] is not None:
                 continue
-            ns = np.flatnonzero(hit[r])
-            ns = ns[at[r, ns] == at[r, ns].min()]  # the earliest contact in the step
-            d = np.hypot(*(act1[r, ns, :2] - ego1[r, :2]).T)
-            n_hit = int(ns[np.argmin(d)])  # several at once: the nearest
+            n_hit = first_contact(hit[r], at[r], act1[r, :, :2], ego1[r, :2])  # the earliest, then the nearest
             self.collisions[bi] = self._classify(bi, n_hit, j, float(at[r, n_hit]))
             if self.cfg.episode.stop_at_collision:
                 self.active[bi] = False

@@ -43,7 +43,7 @@ from ccot.constants import DT_S, WAYPOINT_TIMES_S
 from ccot.eval.ego_mlp import EgoMLPConfig, train_ego_mlp
 from ccot.eval.io import load_records, write_json, write_jsonl
 from ccot.labels.inputs import record_window_input
-from ccot.labels.schema import LEAF_ORDER, target_to_json
+from ccot.labels.schema import LEAF_ORDER, leaves_in_order, target_to_json
 from ccot.labels.tree import distance_profiles, profile_distances
 from ccot.scoring.reward import REASONING_TERMS
 
@@ -90,12 +90,15 @@ def expert(record: dict[str, Any], **_: Any) -> dict[str, Any]:
     """The recorded future; meta-action = the leaf whose distance profile is nearest its own (the
     consistency classifier's nearest leaf, ``ccot.labels.tree.profile_distances``; ties to the tree order)."""
     labels = record["labels"]
-    by_pair = {(lf["short"], lf["long"]): lf["waypoints"] for lf in labels.get("leaves") or []}
     traj = np.asarray(labels["expert_future"], dtype=np.float64)
     meta = ("main", "main")
-    if all(pair in by_pair for pair in LEAF_ORDER):
+    try:
+        leaves = leaves_in_order(labels) if labels.get("leaves") else None
+    except KeyError:  # an incomplete tree: main/main
+        leaves = None
+    if leaves is not None:
         d = profile_distances(distance_profiles(np.round(traj, 2)),  # the profile of the waypoints the answer writes
-                              distance_profiles(np.array([by_pair[p] for p in LEAF_ORDER])))
+                              distance_profiles(np.array([lf["waypoints"] for lf in leaves])))
         meta = LEAF_ORDER[int(np.argmin(d))]
     return _with_plan(record, meta, traj)
 

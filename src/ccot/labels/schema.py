@@ -23,6 +23,16 @@ Position = Literal["front", "front-left", "left", "back-left", "back", "back-rig
 ACTIONS: tuple[str, ...] = ("acc", "main", "dec")
 # Fixed order of the 9 leaves: short-term action major, long-term minor.
 LEAF_ORDER: tuple[tuple[str, str], ...] = tuple((s, lo) for s in ACTIONS for lo in ACTIONS)
+
+
+def leaves_in_order(labels: dict[str, Any]) -> list[dict[str, Any]]:
+    """``labels.leaves`` in :data:`LEAF_ORDER` (a repeated pair: its last leaf).
+
+    Raises:
+        KeyError: a leaf of the tree is missing (the message names its pair).
+    """
+    by_pair = {(lf["short"], lf["long"]): lf for lf in labels["leaves"]}
+    return [by_pair[pair] for pair in LEAF_ORDER]
 POSITIONS: tuple[str, ...] = ("front", "front-left", "left", "back-left", "back", "back-right", "right", "front-right")
 
 

@@ -46,7 +46,7 @@ import numpy.typing as npt
 from ccot.constants import NUM_WAYPOINTS, ROLLOUT_STEPS
 from ccot.geometry import swept_contacts, xy_bounds
 from ccot.labels.rollout import ROUND_DECIMALS, PlanActors, nested_floats, record_plan_actors
-from ccot.labels.schema import LEAF_ORDER
+from ccot.labels.schema import LEAF_ORDER, leaves_in_order
 from ccot.labels.tree import distance_profiles, profile_distances
 from ccot.scoring.parse import LEAF_NAMES, VARIANT_FIELDS
 
@@ -117,8 +117,7 @@ def prepare_consistency(record: Mapping[str, Any], actors: PlanActors | None = N
             records the message and leaves the record out of the consistency figures).
     """
     labels = record["labels"]
-    by_pair = {(lf["short"], lf["long"]): lf for lf in labels["leaves"]}
-    leaves = [by_pair[pair] for pair in LEAF_ORDER]  # KeyError names a missing leaf
+    leaves = leaves_in_order(labels)  # KeyError names a missing leaf
     wp = nested_floats([lf["waypoints"] for lf in leaves], (N_LEAVES, NUM_WAYPOINTS, 2))
     roll = nested_floats([lf["rollout"] for lf in leaves], (N_LEAVES, ROLLOUT_STEPS, 3))
     plan_actors = actors if actors is not None else record_plan_actors(labels)

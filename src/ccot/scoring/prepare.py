@@ -15,7 +15,7 @@ import numpy as np
 
 from ccot.constants import NUM_WAYPOINTS, WAYPOINT_TIMES_S
 from ccot.labels.rollout import nested_floats
-from ccot.labels.schema import LEAF_ORDER
+from ccot.labels.schema import LEAF_ORDER, leaves_in_order
 from ccot.labels.tree import V_MAX_MPS
 from ccot.scoring import consistency as C
 from ccot.scoring import metrics as M
@@ -124,8 +124,7 @@ def prepare_record(record: Mapping[str, Any], cfg: MetricsConfig) -> PreparedRec
 def _leaf_waypoints(labels: Mapping[str, Any]) -> np.ndarray | None:
     """(9, 6, 2) the leaves' waypoints in LEAF_ORDER, None where the record has no complete tree."""
     try:
-        by_pair = {(lf["short"], lf["long"]): lf["waypoints"] for lf in labels["leaves"]}
-        return nested_floats([by_pair[pair] for pair in LEAF_ORDER], (len(LEAF_ORDER), NUM_WAYPOINTS, 2))
+        return nested_floats([lf["waypoints"] for lf in leaves_in_order(labels)], (len(LEAF_ORDER), NUM_WAYPOINTS, 2))
     except (KeyError, TypeError, ValueError):
         return None
 
@@ -143,5 +142,4 @@ def prepare_records(records: Sequence[Mapping[str, Any]], cfg: Any = None) -> li
             out.append(prepare_record(rec, mcfg))
         except Exception as exc:  # noqa: BLE001 - one broken record must not stop the run; it is counted
             out.append(f"{type(exc).__name__}: {exc}"[:500])
-    C.fill_leaf_profiles([p.consistency for p in out if not isinstance(p, str) and p.consistency is not None])
     return out

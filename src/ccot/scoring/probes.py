@@ -38,7 +38,7 @@ import numpy as np
 
 from ccot.constants import WAYPOINT_TIMES_S
 from ccot.labels.prompt import answer_text
-from ccot.labels.schema import LEAF_ORDER
+from ccot.labels.schema import LEAF_ORDER, leaves_in_order
 from ccot.labels.tree import distance_profiles, profile_distances
 
 TIMES = np.asarray(WAYPOINT_TIMES_S)
@@ -70,8 +70,7 @@ def emptied(obj: dict[str, Any]) -> dict[str, Any]:
 
 def farthest_leaf(record: dict[str, Any], short: str, long: str) -> tuple[str, str]:
     """The leaf whose distance profile is farthest from leaf (short, long)'s (ties: the first in the tree order)."""
-    by_pair = {(lf["short"], lf["long"]): lf["waypoints"] for lf in record["labels"]["leaves"]}
-    profiles = distance_profiles(np.array([by_pair[p] for p in LEAF_ORDER]))
+    profiles = distance_profiles(np.array([lf["waypoints"] for lf in leaves_in_order(record["labels"])]))
     d = profile_distances(profiles[LEAF_ORDER.index((short, long))], profiles)
     return LEAF_ORDER[int(np.argmax(d))]
 

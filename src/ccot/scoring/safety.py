@@ -311,11 +311,11 @@ def ttc_term(c: PlanContacts, p: PDMConfig) -> FloatArray:
     return out
 
 
-def _progress(records: Sequence[SafetyRecord], c: PlanContacts, which: str = "expert_path") -> tuple[FloatArray, FloatArray]:
-    """(S,) progress [m] of the plan's end point along the recorded path (``which="target_path"``: along
-    the target's own rollout), and (S,) that path's own progress."""
+def _progress(records: Sequence[SafetyRecord], ends: FloatArray, which: str = "expert_path") -> tuple[FloatArray, FloatArray]:
+    """(S,) progress [m] of the plans' end points ``ends`` (S, 2) along the recorded path (``which="target_path"``:
+    along the target's own rollout), and (S,) that path's own progress."""
     paths, flat = _reference_paths(records, which)
-    pts = np.stack([c.ego[:, -1, :2], paths[:, -1]], axis=1)  # (S, 2, 2)
+    pts = np.stack([ends, paths[:, -1]], axis=1)  # (S, 2, 2)
     s, _, _ = project_onto_paths(pts, paths)
     s = np.nan_to_num(s, nan=0.0)
     return np.maximum(s[:, 0], 0.0), np.where(flat, 0.0, np.maximum(s[:, 1], 0.0))
@@ -329,6 +329,12 @@ def _reference_paths(records: Sequence[SafetyRecord], which: str = "expert_path"
     if flat.any():
         paths[flat] = np.linspace([0.0, 0.0], [1.0, 0.0], K + 1)[None]
     return paths, flat
+
+
+def _target_differs(records: Sequence[SafetyRecord]) -> npt.NDArray[np.intp]:
+    """Indices of the records whose target is a selected leaf's rollout: elsewhere the target path is the
+    expert's (``prepare_safety`` gives both fields the same array), so its progress is the expert's."""
+    return np.flatnonzero([r.target_path is not r.expert_path for r in records])
 
 
 def _own_progress(records: Sequence[SafetyRecord], which: str = "expert_path") -> FloatArray:
@@ -444,13 +450,18 @@ def _unreadable_scores(records: Sequence[SafetyRecord]) -> dict[str, FloatArray]
     defined = np.array([r.accident for r in records], dtype=bool) & np.isfinite(v_ref) & (v_ref > 0)
     nan = np.full(s_count, np.nan)
     zero = np.zeros(s_count)
+    expert_prog = _own_progress(records)
+    target_prog = expert_prog.copy()
+    other = _target_differs(records)
+    if other.size:
+        target_prog[other] = _own_progress([records[i] for i in other], "target_path")
     return {
         "plan_contact": np.ones(s_count), "plan_contact_log_replay": np.ones(s_count),
         "mitigation": np.where(defined, 0.0, np.nan),
         "pdm_nc": zero, "pdm_ttc": zero, "pdm_ep": zero, "pdm_comfort": zero, "pdm_score_no_dac": zero,
         "plan_contact_s": nan, "plan_contact_actor_id": nan, "impact_speed_mps": nan,
-        "ref_impact_speed_mps": v_ref, "plan_progress_m": nan, "expert_progress_m": _own_progress(records),
-        "plan_progress_target_m": nan, "target_progress_m": _own_progress(records, "target_path"),
+        "ref_impact_speed_mps": v_ref, "plan_progress_m": nan, "expert_progress_m": expert_prog,
+        "plan_progress_target_m": nan, "target_progress_m": target_prog,
     }
 
 
@@ -463,8 +474,12 @@ def _scores_chunk(records: Sequence[SafetyRecord], waypoints: FloatArray, parsed
     mitigation, v_imp = mitigation_scores(records, c)
     nc = at_fault_nc(records, c, p)
     ttc = ttc_term(c, p)
-    prog, prog_ref = _progress(records, c)
-    prog_t, prog_t_ref = _progress(records, c, "target_path")
+    ends = c.ego[:, -1, :2]
+    prog, prog_ref = _progress(records, ends)
+    prog_t, prog_t_ref = prog.copy(), prog_ref.copy()
+    other = _target_differs(records)
+    if other.size:
+        prog_t[other], prog_t_ref[other] = _progress([records[i] for i in other], ends[other], "target_path")
     ref = np.maximum(prog * (nc > 0), prog_ref)
     with np.errstate(invalid="ignore", divide="ignore"):
         ep = np.where(ref > p.progress_threshold_m, prog * (nc > 0) / ref, (nc > 0).astype(np.float64))

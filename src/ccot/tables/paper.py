@@ -750,12 +750,13 @@ def build_table3(runs: Sequence[dict[str, Any]], cfg: dict[str, Any]) -> dict[st
 def build_tables(runs: Sequence[dict[str, Any]], cfg: dict[str, Any], out_dir: str | Path | None = None) -> dict[str, dict[str, str]]:
     """Tables 1-3 in Markdown, LaTeX and CSV; written to ``out_dir`` when given (all of them at once,
     through :func:`ccot.outputs.stage_output`: a rerun replaces the tables, never another file)."""
-    from ccot.experiment import apply_to_tables, check_cards
+    from ccot.experiment import apply_to_tables, check_cards, comparison_of
 
     check_runs(runs)
     cfg = apply_to_tables(cfg)  # experiment=paper: the paper comparison's L2 / Coll. columns
-    check_cards(cfg, {f"{r.get('label') or d.name} ({d})": _load_summary(d, r.get("label") or d.name).get("protocol")
-                      for r in runs for d in _run_dirs(r)})  # experiment=paper: refuse a dataset of another labeller
+    if comparison_of(cfg) is not None:  # experiment=paper: refuse a dataset of another labeller (reads every card)
+        check_cards(cfg, {f"{r.get('label') or d.name} ({d})": _load_summary(d, r.get("label") or d.name).get("protocol")
+                          for r in runs for d in _run_dirs(r)})
     out = {"table1": build_table1(runs, cfg), "table2": build_table2(runs, cfg), "table3": build_table3(runs, cfg)}
     if out_dir is not None:
         with table_output(out_dir, bool(cfg.get("overwrite", False))) as d:
