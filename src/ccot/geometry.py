@@ -209,6 +209,12 @@ def _sweep_bound(a0: FloatArray, a1: FloatArray, b0: FloatArray, b1: FloatArray,
     return s_in, s_out, grow
 
 
+def interpolate_poses(p0: FloatArray, p1: FloatArray, f: FloatArray) -> FloatArray:
+    """(n, 3) poses a fraction ``f`` (n, 1) of the way from ``p0`` to ``p1`` ((n, >=3): x, y [m], yaw [rad]):
+    the centre linearly, the heading along the shorter arc."""
+    return np.column_stack([p0[:, :2] + f * (p1[:, :2] - p0[:, :2]), p0[:, 2] + f[:, 0] * wrap_angle(p1[:, 2] - p0[:, 2])])
+
+
 def _first_touch(a0: FloatArray, a1: FloatArray, b0: FloatArray, b1: FloatArray) -> FloatArray:
     """(n,) fraction of the step at which two boxes first touch while moving from poses ``a0``,
     ``b0`` to ``a1``, ``b1`` ((n, 5) each, none absent, apart at the start), NaN where they never do.
@@ -230,9 +236,10 @@ def _first_touch(a0: FloatArray, a1: FloatArray, b0: FloatArray, b1: FloatArray)
     best = np.full(n, np.inf)
     item = np.arange(n)
     lo, hi = np.zeros(n), np.ones(n)
+    fresh = np.ones(n, dtype=bool)  # lo not tested yet (a left half starts where its parent did, tested apart)
     for level in range(MAX_BISECTIONS + 1):
         keep = lo < best[item]
-        item, lo, hi = item[keep], lo[keep], hi[keep]
+        item, lo, hi, fresh = item[keep], lo[keep], hi[keep], fresh[keep]
         if not item.size:
             break
         p0, p1, q0, q1 = a0[item], a1[item], b0[item], b1[item]
@@ -243,19 +250,19 @@ def _first_touch(a0: FloatArray, a1: FloatArray, b0: FloatArray, b1: FloatArray)
         settled = maybe & ((grow <= ROTATION_TOLERANCE_M) | proven | (level == MAX_BISECTIONS))
         turning = np.flatnonzero(maybe & ~settled)
         at_lo = np.zeros(item.size, dtype=bool)
-        if turning.size:  # an exact overlap at the interval's start proves a contact there
-            j, f = turning, lo[turning, None]
-            pose_a = np.column_stack([p0[j, :2] + f * (p1[j, :2] - p0[j, :2]),
-                                      p0[j, 2] + f[:, 0] * wrap_angle(p1[j, 2] - p0[j, 2]), p1[j, 3:5]])
-            pose_b = np.column_stack([q0[j, :2] + f * (q1[j, :2] - q0[j, :2]),
-                                      q0[j, 2] + f[:, 0] * wrap_angle(q1[j, 2] - q0[j, 2]), q1[j, 3:5]])
-            at_lo[turning] = boxes_overlap(pose_a, pose_b)
+        j = turning[fresh[turning]]
+        if j.size:  # an exact overlap at the interval's start proves a contact there
+            f = lo[j, None]
+            pose_a = np.column_stack([interpolate_poses(p0[j], p1[j], f), p1[j, 3:5]])
+            pose_b = np.column_stack([interpolate_poses(q0[j], q1[j], f), q1[j, 3:5]])
+            at_lo[j] = boxes_overlap(pose_a, pose_b)
         found = settled | at_lo
         np.minimum.at(best, item[found], np.where(at_lo, lo, lo + s_in * width)[found])
         split = maybe & ~found
         mid = lo + width / 2
         item = np.concatenate([item[split], item[split]])
         lo, hi = np.concatenate([lo[split], mid[split]]), np.concatenate([mid[split], hi[split]])
+        fresh = np.repeat([False, True], split.sum())
     return np.where(np.isfinite(best), best, np.nan)
 
 

@@ -51,6 +51,7 @@ from ccot.config import STRICT_CONFIG
 from ccot.constants import DT_S, ROLLOUT_STEPS
 from ccot.geometry import (
     follow_paths,
+    interpolate_poses,
     project_onto_paths,
     searchsorted_rows,
     swept_contacts,
@@ -137,11 +138,8 @@ class PlanContacts:
         act_prev = np.where(step[:, None] > 0, self.poses[pair, np.maximum(step - 1, 0)], np.round(self.start[pair], ROUND_DECIMALS))
         ego_end, act_end = self.ego[s_i, step], self.poses[pair, step]
 
-        def between(p0: FloatArray, p1: FloatArray) -> FloatArray:
-            return np.column_stack([p0[:, :2] + f * (p1[:, :2] - p0[:, :2]), p0[:, 2] + f[:, 0] * wrap_angle(p1[:, 2] - p0[:, 2])])
-
-        ego = np.where(f >= 1.0, ego_end, between(ego_prev, ego_end))
-        act = np.where(f >= 1.0, act_end, between(act_prev, act_end))
+        ego = np.where(f >= 1.0, ego_end, interpolate_poses(ego_prev, ego_end, f))
+        act = np.where(f >= 1.0, act_end, interpolate_poses(act_prev, act_end, f))
         return (np.concatenate([ego, self.ego_boxes[s_i, step, 3:]], axis=-1),
                 np.concatenate([act, self.boxes[pair, step, 3:]], axis=-1))
 
